@@ -1,0 +1,13 @@
+//! The pure core of xrcal: no IO, no async runtime; builds for native targets and `wasm32`.
+//!
+//! - [`pose`]: rigid transforms named by direction (`camera_from_lidar`).
+//! - [`camera`]: pinhole camera models with ROS distortion models.
+//! - [`scan`]: ROS 2 message decoding (CDR) into a [`scan::Scan`], with limits for untrusted input.
+//! - [`mesh`]: the paper's surface generation (§3.1) and a GLB writer.
+//! - [`synth`]: procedural street scenes, a simulated spinning lidar and a rendered camera image.
+
+pub mod camera;
+pub mod mesh;
+pub mod pose;
+pub mod scan;
+pub mod synth;

@@ -1,0 +1,1 @@
+//! Surface generation from a lidar sweep (the paper's §3.1).
