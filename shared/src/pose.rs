@@ -27,7 +27,10 @@ pub enum PoseError {
         "the rotation block is not a rotation: |RᵀR − I| = {orthogonality_error:.2e}, det = {determinant:.6} \
          (expected an orthonormal matrix with determinant +1)"
     )]
-    NotRotation { orthogonality_error: f64, determinant: f64 },
+    NotRotation {
+        orthogonality_error: f64,
+        determinant: f64,
+    },
     /// A quaternion of (near) zero length cannot be normalised.
     #[error("the quaternion has length {length:.3e}; a rotation needs a unit quaternion")]
     ZeroQuaternion { length: f64 },
@@ -50,21 +53,33 @@ impl Default for RigidTransform {
 
 impl RigidTransform {
     /// The transform that changes nothing.
-    pub const IDENTITY: Self = Self { rotation: DQuat::IDENTITY, translation_m: DVec3::ZERO };
+    pub const IDENTITY: Self = Self {
+        rotation: DQuat::IDENTITY,
+        translation_m: DVec3::ZERO,
+    };
 
     /// Builds a transform from a rotation and a translation in metres.
     pub fn new(rotation: DQuat, translation_m: DVec3) -> Self {
-        Self { rotation: rotation.normalize(), translation_m }
+        Self {
+            rotation: rotation.normalize(),
+            translation_m,
+        }
     }
 
     /// Builds a transform from a quaternion given as `x, y, z, w` (the ROS order), normalising it.
-    pub fn from_xyzw_translation(xyzw: [f64; 4], translation_m: [f64; 3]) -> Result<Self, PoseError> {
+    pub fn from_xyzw_translation(
+        xyzw: [f64; 4],
+        translation_m: [f64; 3],
+    ) -> Result<Self, PoseError> {
         let q = DQuat::from_xyzw(xyzw[0], xyzw[1], xyzw[2], xyzw[3]);
         let length = q.length();
         if !length.is_finite() || length < 1e-9 {
             return Err(PoseError::ZeroQuaternion { length });
         }
-        Ok(Self { rotation: q / length, translation_m: DVec3::from_array(translation_m) })
+        Ok(Self {
+            rotation: q / length,
+            translation_m: DVec3::from_array(translation_m),
+        })
     }
 
     /// Builds a transform from a rotation vector (axis × angle in radians) and a translation.
@@ -75,7 +90,10 @@ impl RigidTransform {
         } else {
             DQuat::from_axis_angle(rotation_vector_rad / angle_rad, angle_rad)
         };
-        Self { rotation, translation_m }
+        Self {
+            rotation,
+            translation_m,
+        }
     }
 
     /// Reads a row-major 4×4 matrix, checking that it is a rigid transform.
@@ -106,8 +124,13 @@ impl RigidTransform {
             .iter()
             .fold(0.0_f64, |acc, v| acc.max(v.abs()));
         let determinant = r.determinant();
-        if orthogonality_error > ROTATION_TOLERANCE || (determinant - 1.0).abs() > ROTATION_TOLERANCE {
-            return Err(PoseError::NotRotation { orthogonality_error, determinant });
+        if orthogonality_error > ROTATION_TOLERANCE
+            || (determinant - 1.0).abs() > ROTATION_TOLERANCE
+        {
+            return Err(PoseError::NotRotation {
+                orthogonality_error,
+                determinant,
+            });
         }
         Ok(Self {
             rotation: DQuat::from_mat3(&r).normalize(),
@@ -140,7 +163,10 @@ impl RigidTransform {
     /// The inverse: if `self` is `a_from_b`, this is `b_from_a`.
     pub fn inverse(&self) -> Self {
         let rotation = self.rotation.conjugate();
-        Self { rotation, translation_m: -(rotation * self.translation_m) }
+        Self {
+            rotation,
+            translation_m: -(rotation * self.translation_m),
+        }
     }
 
     /// Composition: `a_from_b.then_from(b_from_c)` is `a_from_c` (written `a_from_b * b_from_c`).
@@ -169,9 +195,17 @@ impl RigidTransform {
 
     /// The rotation as a rotation vector (axis × angle, radians), angle in `[0, π]`.
     pub fn rotation_vector_rad(&self) -> DVec3 {
-        let q = if self.rotation.w < 0.0 { -self.rotation } else { self.rotation };
+        let q = if self.rotation.w < 0.0 {
+            -self.rotation
+        } else {
+            self.rotation
+        };
         let (axis, angle) = q.to_axis_angle();
-        if angle.abs() < 1e-300 { DVec3::ZERO } else { axis * angle }
+        if angle.abs() < 1e-300 {
+            DVec3::ZERO
+        } else {
+            axis * angle
+        }
     }
 
     /// Rotation angle of this transform in radians, in `[0, π]`.
@@ -185,7 +219,10 @@ impl RigidTransform {
     /// in radians and the distance between their translations in metres.
     pub fn distance_to(&self, other: &Self) -> (f64, f64) {
         let delta = self.inverse().compose(other);
-        (delta.rotation_angle_rad(), (self.translation_m - other.translation_m).length())
+        (
+            delta.rotation_angle_rad(),
+            (self.translation_m - other.translation_m).length(),
+        )
     }
 
     /// Applies the transform to a homogeneous point.
@@ -250,19 +287,31 @@ mod tests {
     fn rejects_non_rigid_matrices() {
         let mut m = sample().to_row_major();
         m[0][0] *= 1.1;
-        assert!(matches!(RigidTransform::from_row_major(&m), Err(PoseError::NotRotation { .. })));
+        assert!(matches!(
+            RigidTransform::from_row_major(&m),
+            Err(PoseError::NotRotation { .. })
+        ));
         let mut m = sample().to_row_major();
         m[3][0] = 0.5;
-        assert!(matches!(RigidTransform::from_row_major(&m), Err(PoseError::NotAffine { .. })));
+        assert!(matches!(
+            RigidTransform::from_row_major(&m),
+            Err(PoseError::NotAffine { .. })
+        ));
         let mut m = sample().to_row_major();
         m[1][3] = f64::NAN;
-        assert_eq!(RigidTransform::from_row_major(&m), Err(PoseError::NotFinite { row: 1, col: 3 }));
+        assert_eq!(
+            RigidTransform::from_row_major(&m),
+            Err(PoseError::NotFinite { row: 1, col: 3 })
+        );
     }
 
     #[test]
     fn compose_matches_matrix_product() {
         let a = sample();
-        let b = RigidTransform::from_rotation_vector(DVec3::new(-0.5, 0.1, 0.2), DVec3::new(0.0, 1.0, 2.0));
+        let b = RigidTransform::from_rotation_vector(
+            DVec3::new(-0.5, 0.1, 0.2),
+            DVec3::new(0.0, 1.0, 2.0),
+        );
         let by_matrix = a.to_mat4() * b.to_mat4();
         let composed = (a * b).to_mat4();
         assert!(by_matrix.abs_diff_eq(composed, 1e-12));

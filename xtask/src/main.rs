@@ -1,1 +1,209 @@
-fn main() {}
+//! Developer commands, as a Rust program so they work the same everywhere:
+//!
+//! - `cargo xtask test`: installs what is missing, then fmt check, clippy (native and wasm32),
+//!   every test, and the web build.
+//! - `cargo xtask build-web`: builds the wasm client into `web/pkg/`.
+//! - `cargo xtask run`: builds everything and runs the demo.
+//! - `cargo xtask setup`: only the installation step of `test`.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+use anyhow::{Context, bail};
+
+/// Must equal the `wasm-bindgen` version in Cargo.lock.
+const WASM_BINDGEN_VERSION: &str = "0.2.130";
+const WASM_TARGET: &str = "wasm32-unknown-unknown";
+
+fn main() -> anyhow::Result<()> {
+    let args: Vec<String> = std::env::args().skip(1).collect();
+    let root = workspace_root();
+    std::env::set_current_dir(&root)?;
+    match args.first().map(String::as_str) {
+        Some("setup") => setup(),
+        Some("build-web") => build_web(&root, true),
+        Some("test") => test(&root, &args[1..]),
+        Some("run") => run_demo(&root, &args[1..]),
+        _ => {
+            eprintln!("usage: cargo xtask <setup|build-web|test|run>");
+            std::process::exit(2);
+        }
+    }
+}
+
+fn workspace_root() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .parent()
+        .map_or_else(|| PathBuf::from("."), Path::to_path_buf)
+}
+
+fn step(title: &str) {
+    eprintln!("\n==> {title}");
+}
+
+/// Runs a command, inheriting stdio, failing on a non-zero exit.
+fn run(cmd: &mut Command) -> anyhow::Result<()> {
+    eprintln!("$ {}", display(cmd));
+    let status = cmd
+        .status()
+        .with_context(|| format!("starting {}", display(cmd)))?;
+    if !status.success() {
+        bail!("{} failed with {status}", display(cmd));
+    }
+    Ok(())
+}
+
+fn display(cmd: &Command) -> String {
+    let mut text = cmd.get_program().to_string_lossy().into_owned();
+    for arg in cmd.get_args() {
+        text.push(' ');
+        text.push_str(&arg.to_string_lossy());
+    }
+    text
+}
+
+fn output_of(cmd: &mut Command) -> Option<String> {
+    let out = cmd.output().ok()?;
+    out.status
+        .success()
+        .then(|| String::from_utf8_lossy(&out.stdout).into_owned())
+}
+
+fn cargo() -> Command {
+    let mut cmd = Command::new(std::env::var("CARGO").unwrap_or_else(|_| "cargo".into()));
+    // A RUSTFLAGS variable, even an empty one, would override .cargo/config.toml's wasm cfg.
+    cmd.env_remove("RUSTFLAGS");
+    cmd
+}
+
+/// Installs what the tests need, skipping whatever is already there.
+fn setup() -> anyhow::Result<()> {
+    step("setup: rust wasm target");
+    let targets = output_of(Command::new("rustup").args(["target", "list", "--installed"]))
+        .unwrap_or_default();
+    if targets.lines().any(|l| l.trim() == WASM_TARGET) {
+        eprintln!("{WASM_TARGET} already installed");
+    } else {
+        run(Command::new("rustup").args(["target", "add", WASM_TARGET]))?;
+    }
+
+    step("setup: wasm-bindgen-cli");
+    let installed = output_of(Command::new("wasm-bindgen").arg("--version")).unwrap_or_default();
+    if installed.split_whitespace().nth(1) == Some(WASM_BINDGEN_VERSION) {
+        eprintln!("wasm-bindgen {WASM_BINDGEN_VERSION} already installed");
+    } else {
+        // Without --locked: the tool's own lockfile names a crate version the mirror lacks.
+        run(cargo().args([
+            "install",
+            "wasm-bindgen-cli",
+            "--version",
+            WASM_BINDGEN_VERSION,
+        ]))?;
+    }
+    Ok(())
+}
+
+fn wasm_bindgen_binary() -> PathBuf {
+    let home = std::env::var_os("CARGO_HOME")
+        .map(PathBuf::from)
+        .or_else(|| std::env::var_os("HOME").map(|h| PathBuf::from(h).join(".cargo")));
+    match home.map(|h| h.join("bin").join("wasm-bindgen")) {
+        Some(path) if path.exists() => path,
+        _ => PathBuf::from("wasm-bindgen"),
+    }
+}
+
+fn build_web(root: &Path, release: bool) -> anyhow::Result<()> {
+    setup()?;
+    step("build-web: wasm client");
+    let target_dir = root.join("target").join("wasm");
+    let mut build = cargo();
+    build
+        .args(["build", "-p", "xrcal-client", "--target", WASM_TARGET])
+        .arg("--target-dir")
+        .arg(&target_dir);
+    if release {
+        build.arg("--release");
+    }
+    run(&mut build)?;
+    let profile = if release { "release" } else { "debug" };
+    let wasm = target_dir
+        .join(WASM_TARGET)
+        .join(profile)
+        .join("xrcal_client.wasm");
+    let out_dir = root.join("web").join("pkg");
+    std::fs::create_dir_all(&out_dir)?;
+    run(Command::new(wasm_bindgen_binary())
+        .args(["--target", "web", "--no-typescript", "--out-dir"])
+        .arg(&out_dir)
+        .arg(&wasm))?;
+    eprintln!("web client written to {}", out_dir.display());
+    Ok(())
+}
+
+fn test(root: &Path, extra: &[String]) -> anyhow::Result<()> {
+    let started = std::time::Instant::now();
+    setup()?;
+    step("fmt");
+    run(cargo().args(["fmt", "--all", "--check"]))?;
+    step("clippy (native)");
+    run(cargo().args([
+        "clippy",
+        "--workspace",
+        "--all-targets",
+        "--",
+        "-D",
+        "warnings",
+    ]))?;
+    step("clippy (wasm32)");
+    run(cargo().args([
+        "clippy",
+        "-p",
+        "xrcal-shared",
+        "-p",
+        "xrcal-client",
+        "--target",
+        WASM_TARGET,
+        "--target-dir",
+        "target/wasm",
+        "--",
+        "-D",
+        "warnings",
+    ]))?;
+    build_web(root, true)?;
+    step("tests");
+    let mut tests = cargo();
+    tests.args(["test", "--workspace"]).args(extra);
+    run(&mut tests)?;
+    eprintln!(
+        "\nall checks passed in {:.0} s",
+        started.elapsed().as_secs_f64()
+    );
+    Ok(())
+}
+
+fn run_demo(root: &Path, extra: &[String]) -> anyhow::Result<()> {
+    build_web(root, true)?;
+    step("build xrcal");
+    run(cargo().args(["build", "--release", "-p", "xrcal-server"]))?;
+    let xrcal = root.join("target").join("release").join("xrcal");
+    let data = root.join("xrcal-data");
+    std::fs::create_dir_all(&data)?;
+    let scan = data.join("demo-scan.mcap");
+    step("synthesize a demo scan");
+    run(Command::new(&xrcal)
+        .arg("synth")
+        .arg("--out")
+        .arg(&scan)
+        .args(extra))?;
+    step("inspect it");
+    run(Command::new(&xrcal).arg("inspect").arg(&scan))?;
+    step("mesh it");
+    run(Command::new(&xrcal)
+        .arg("mesh")
+        .arg(&scan)
+        .arg("-o")
+        .arg(data.join("demo-mesh.glb"))
+        .arg("--json"))?;
+    Ok(())
+}

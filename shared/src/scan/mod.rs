@@ -4,6 +4,20 @@
 //! [`ScanAssembler`]; this module decodes the CDR payloads, checks every size against
 //! [`ScanLimits`] before allocating, and composes the initial `camera_from_lidar` from the TF tree.
 
+mod assemble;
+pub mod cdr;
+pub mod encode;
+mod error;
+mod image;
+mod limits;
+pub mod messages;
+mod pointcloud;
+pub mod tf;
+
+pub use assemble::ScanAssembler;
+pub use error::ScanError;
+pub use limits::ScanLimits;
+
 use crate::camera::CameraModel;
 use crate::pose::RigidTransform;
 

@@ -1,0 +1,108 @@
+//! The `xrcal` command line (see INTERFACES.md for the contract).
+
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+
+use clap::{Parser, Subcommand};
+use serde_json::json;
+
+use crate::ingest::{IngestError, decode_mcap};
+use xrcal_shared::scan::{Scan, ScanLimits};
+
+mod inspect;
+mod mesh;
+mod synth;
+
+/// xrcal: remote camera-to-lidar calibration.
+#[derive(Debug, Parser)]
+#[command(name = "xrcal", version, about)]
+pub struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+enum Command {
+    /// Decodes a scan without a server: lidar, cameras, intrinsics, TF, problems.
+    Inspect(inspect::InspectArgs),
+    /// Meshes the scan's point cloud (the paper's §3.1).
+    Mesh(mesh::MeshArgs),
+    /// Writes a synthetic scan of a procedural street with known truth.
+    Synth(synth::SynthArgs),
+}
+
+/// Runs a parsed command line.
+pub fn run(cli: Cli) -> ExitCode {
+    let result = match cli.command {
+        Command::Inspect(args) => inspect::run(&args),
+        Command::Mesh(args) => mesh::run(&args),
+        Command::Synth(args) => synth::run(&args),
+    };
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(failure) => {
+            if failure.as_json {
+                println!(
+                    "{}",
+                    json!({"error": {"code": failure.code, "message": failure.message}})
+                );
+            } else {
+                eprintln!("error: {}", failure.message);
+            }
+            ExitCode::from(failure.exit_code)
+        }
+    }
+}
+
+/// A command's failure: a code and message for people and for `--json` callers.
+#[derive(Debug)]
+pub(crate) struct Failure {
+    code: &'static str,
+    message: String,
+    exit_code: u8,
+    as_json: bool,
+}
+
+impl Failure {
+    pub(crate) fn io(path: &Path, e: &std::io::Error, as_json: bool) -> Self {
+        Self {
+            code: "io",
+            message: format!("{}: {e}", path.display()),
+            exit_code: 1,
+            as_json,
+        }
+    }
+
+    pub(crate) fn ingest(e: &IngestError, as_json: bool) -> Self {
+        Self {
+            code: e.code(),
+            message: e.to_string(),
+            exit_code: 3,
+            as_json,
+        }
+    }
+
+    pub(crate) fn internal(e: &anyhow::Error, as_json: bool) -> Self {
+        Self {
+            code: "internal",
+            message: format!("{e:#}"),
+            exit_code: 1,
+            as_json,
+        }
+    }
+}
+
+/// Reads and decodes a scan file.
+pub(crate) fn read_scan(path: &PathBuf, as_json: bool) -> Result<(Scan, u64), Failure> {
+    let bytes = std::fs::read(path).map_err(|e| Failure::io(path, &e, as_json))?;
+    let scan =
+        decode_mcap(&bytes, &ScanLimits::default()).map_err(|e| Failure::ingest(&e, as_json))?;
+    Ok((scan, bytes.len() as u64))
+}
+
+pub(crate) fn print_json(value: &serde_json::Value) {
+    println!(
+        "{}",
+        serde_json::to_string_pretty(value).unwrap_or_else(|e| format!("{{\"error\": \"{e}\"}}"))
+    );
+}

@@ -1,0 +1,175 @@
+//! MCAP container → [`Scan`]: reads the records with the `mcap` crate and hands every message to
+//! the sans-IO [`ScanAssembler`] in `shared`. Sizes a file claims are checked before anything is
+//! allocated for them.
+
+use std::collections::BTreeMap;
+
+use mcap::records::Record;
+use xrcal_shared::scan::{Scan, ScanAssembler, ScanError, ScanLimits};
+
+/// The MCAP magic bytes at both ends of a file.
+const MCAP_MAGIC: &[u8] = b"\x89MCAP0\r\n";
+
+/// Why an uploaded file is not a usable scan.
+#[derive(Debug, thiserror::Error)]
+pub enum IngestError {
+    /// Above the size cap.
+    #[error("the file has {size_bytes} bytes; at most {limit_bytes} are accepted")]
+    FileTooLarge { size_bytes: u64, limit_bytes: u64 },
+    /// Not an MCAP file at all.
+    #[error(
+        "not an MCAP file: it does not start with the MCAP magic bytes; upload the .mcap file a ROS 2 recorder writes"
+    )]
+    NotMcap,
+    /// The file ends before its footer: an upload cut short.
+    #[error(
+        "the MCAP file is truncated ({size_bytes} bytes, no end magic); upload the whole file again"
+    )]
+    Truncated { size_bytes: u64 },
+    /// A chunk claims to decompress to more than the cap.
+    #[error(
+        "an MCAP chunk claims {claimed_bytes} bytes when decompressed; at most {limit_bytes} are accepted \
+         (the file is damaged or not a single scan)"
+    )]
+    ChunkTooLarge {
+        claimed_bytes: u64,
+        limit_bytes: u64,
+    },
+    /// The container is damaged.
+    #[error("the MCAP container is damaged: {message}")]
+    Container { message: String },
+    /// A message references a channel or schema that was never defined.
+    #[error(
+        "MCAP message on channel {channel_id} has no channel record before it; the file is damaged"
+    )]
+    UnknownChannel { channel_id: u16 },
+    /// The container is fine but its content is not a usable scan.
+    #[error(transparent)]
+    Scan(#[from] ScanError),
+}
+
+impl IngestError {
+    /// A stable snake_case code for API errors.
+    pub fn code(&self) -> &'static str {
+        match self {
+            Self::FileTooLarge { .. } => "scan_too_large",
+            Self::NotMcap => "not_mcap",
+            Self::Truncated { .. } => "scan_truncated",
+            Self::ChunkTooLarge { .. } => "chunk_too_large",
+            Self::Container { .. } | Self::UnknownChannel { .. } => "scan_damaged",
+            Self::Scan(e) => match e {
+                ScanError::NoPointCloud { .. } | ScanError::EmptyPointCloud { .. } => {
+                    "no_point_cloud"
+                }
+                ScanError::NoCameraInfo { .. } => "no_camera_info",
+                ScanError::NoCamera { .. } | ScanError::NoImage { .. } => "no_camera",
+                ScanError::NoTransformPath { .. } | ScanError::BadTransform { .. } => {
+                    "no_transform"
+                }
+                _ => "scan_invalid",
+            },
+        }
+    }
+}
+
+#[allow(clippy::needless_pass_by_value)] // used as a `map_err` function
+fn container_error(e: mcap::McapError) -> IngestError {
+    IngestError::Container {
+        message: e.to_string(),
+    }
+}
+
+#[derive(Debug)]
+struct ChannelInfo {
+    topic: String,
+    schema_id: u16,
+    message_encoding: String,
+}
+
+#[derive(Default)]
+struct Records {
+    schemas: BTreeMap<u16, String>,
+    channels: BTreeMap<u16, ChannelInfo>,
+}
+
+impl Records {
+    fn handle(
+        &mut self,
+        record: Record<'_>,
+        assembler: &mut ScanAssembler,
+    ) -> Result<(), IngestError> {
+        match record {
+            Record::Schema { header, .. } => {
+                self.schemas.insert(header.id, header.name);
+            }
+            Record::Channel(channel) => {
+                self.channels.insert(
+                    channel.id,
+                    ChannelInfo {
+                        topic: channel.topic,
+                        schema_id: channel.schema_id,
+                        message_encoding: channel.message_encoding,
+                    },
+                );
+            }
+            Record::Message { header, data } => {
+                let channel =
+                    self.channels
+                        .get(&header.channel_id)
+                        .ok_or(IngestError::UnknownChannel {
+                            channel_id: header.channel_id,
+                        })?;
+                let schema = self
+                    .schemas
+                    .get(&channel.schema_id)
+                    .map_or("", String::as_str);
+                if assembler.wants(schema) {
+                    assembler.add_message(
+                        schema,
+                        &channel.message_encoding,
+                        &channel.topic,
+                        data,
+                    )?;
+                }
+            }
+            _ => {}
+        }
+        Ok(())
+    }
+}
+
+/// Decodes an MCAP scan held in memory.
+pub fn decode_mcap(bytes: &[u8], limits: &ScanLimits) -> Result<Scan, IngestError> {
+    let size_bytes = bytes.len() as u64;
+    if size_bytes > limits.max_file_bytes {
+        return Err(IngestError::FileTooLarge {
+            size_bytes,
+            limit_bytes: limits.max_file_bytes,
+        });
+    }
+    if !bytes.starts_with(MCAP_MAGIC) {
+        return Err(IngestError::NotMcap);
+    }
+    if !bytes.ends_with(MCAP_MAGIC) || bytes.len() < 2 * MCAP_MAGIC.len() {
+        return Err(IngestError::Truncated { size_bytes });
+    }
+    let mut assembler = ScanAssembler::new(*limits);
+    let mut records = Records::default();
+    for record in mcap::read::LinearReader::new(bytes).map_err(container_error)? {
+        match record.map_err(container_error)? {
+            Record::Chunk { header, data } => {
+                if header.uncompressed_size > limits.max_chunk_decompressed_bytes {
+                    return Err(IngestError::ChunkTooLarge {
+                        claimed_bytes: header.uncompressed_size,
+                        limit_bytes: limits.max_chunk_decompressed_bytes,
+                    });
+                }
+                for inner in mcap::read::ChunkReader::new(header, &data).map_err(container_error)? {
+                    records.handle(inner.map_err(container_error)?, &mut assembler)?;
+                }
+            }
+            other => records.handle(other, &mut assembler)?,
+        }
+    }
+    Ok(assembler.finish()?)
+}

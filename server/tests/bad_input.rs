@@ -1,0 +1,250 @@
+//! Hostile and broken scans: each gives its typed error, none panics, and none makes the decoder
+//! allocate more than about twice the file's size.
+#![allow(unsafe_code)] // the counting allocator below
+#![allow(clippy::unwrap_used, clippy::cast_lossless)] // test code: a panic is the failure report
+
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::io::Cursor;
+use std::sync::atomic::{AtomicUsize, Ordering};
+
+use xrcal_server::ingest::{IngestError, decode_mcap};
+use xrcal_server::mcap_write::{ChunkCompression, write_messages};
+use xrcal_shared::scan::encode::{EncodedMessage, encode_scan};
+use xrcal_shared::scan::messages::{MessageKind, PointCloud2Msg};
+use xrcal_shared::scan::{ScanError, ScanLimits};
+use xrcal_shared::synth::{LidarPreset, SynthOptions, synthesize};
+
+/// Counts live heap bytes and their peak, so a test can bound what a call allocates.
+struct CountingAllocator;
+
+static LIVE_BYTES: AtomicUsize = AtomicUsize::new(0);
+static PEAK_BYTES: AtomicUsize = AtomicUsize::new(0);
+
+// SAFETY: forwards to the system allocator and only adds bookkeeping.
+unsafe impl GlobalAlloc for CountingAllocator {
+    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
+        let live = LIVE_BYTES.fetch_add(layout.size(), Ordering::Relaxed) + layout.size();
+        PEAK_BYTES.fetch_max(live, Ordering::Relaxed);
+        // SAFETY: same contract as the caller's.
+        unsafe { System.alloc(layout) }
+    }
+
+    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+        LIVE_BYTES.fetch_sub(layout.size(), Ordering::Relaxed);
+        // SAFETY: same contract as the caller's.
+        unsafe { System.dealloc(ptr, layout) }
+    }
+
+    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
+        if new_size > layout.size() {
+            let live = LIVE_BYTES.fetch_add(new_size - layout.size(), Ordering::Relaxed) + new_size
+                - layout.size();
+            PEAK_BYTES.fetch_max(live, Ordering::Relaxed);
+        } else {
+            LIVE_BYTES.fetch_sub(layout.size() - new_size, Ordering::Relaxed);
+        }
+        // SAFETY: same contract as the caller's.
+        unsafe { System.realloc(ptr, layout, new_size) }
+    }
+}
+
+#[global_allocator]
+static ALLOCATOR: CountingAllocator = CountingAllocator;
+
+/// Decodes `bytes`, returning the error and the peak extra heap the decode used.
+fn decode_measured(bytes: &[u8]) -> (Result<(), IngestError>, usize) {
+    let before = LIVE_BYTES.load(Ordering::Relaxed);
+    PEAK_BYTES.store(before, Ordering::Relaxed);
+    let result = decode_mcap(bytes, &ScanLimits::default()).map(drop);
+    let peak = PEAK_BYTES.load(Ordering::Relaxed).saturating_sub(before);
+    (result, peak)
+}
+
+fn small_synthetic_messages() -> Vec<EncodedMessage> {
+    let options = SynthOptions {
+        image_width: 320,
+        image_height: 200,
+        ..SynthOptions::new(LidarPreset::Vlp16, 7)
+    };
+    encode_scan(&synthesize(&options).scan, 1_700_000_000_000_000_000).unwrap()
+}
+
+fn to_mcap(messages: &[EncodedMessage], compression: ChunkCompression) -> Vec<u8> {
+    write_messages(
+        messages,
+        1_700_000_000_000_000_000,
+        compression,
+        Cursor::new(Vec::new()),
+    )
+    .unwrap()
+    .into_inner()
+}
+
+/// Finds the first chunk record and sets its `uncompressed_size` field.
+fn patch_first_chunk_uncompressed_size(file: &mut [u8], size: u64) {
+    let mut offset = 8; // magic
+    loop {
+        let opcode = file[offset];
+        let len = u64::from_le_bytes(file[offset + 1..offset + 9].try_into().unwrap()) as usize;
+        if opcode == 0x06 {
+            // start_time, end_time, then uncompressed_size.
+            let field = offset + 9 + 16;
+            file[field..field + 8].copy_from_slice(&size.to_le_bytes());
+            return;
+        }
+        offset += 9 + len;
+    }
+}
+
+/// (name, file, expected error, whether the memory bound applies).
+type Case = (&'static str, Vec<u8>, fn(&IngestError) -> bool, bool);
+
+#[test]
+fn bad_scans_fail_with_typed_errors_and_bounded_memory() {
+    let messages = small_synthetic_messages();
+    let good = to_mcap(&messages, ChunkCompression::Zstd);
+    let (result, _) = decode_measured(&good);
+    assert!(
+        result.is_ok(),
+        "the unmodified scan must decode: {result:?}"
+    );
+
+    // (name, file, expected error, whether the 2× memory bound applies). The bound does not apply
+    // where a valid, compressed point cloud is legitimately decoded before the failure shows.
+    let mut cases: Vec<Case> = Vec::new();
+
+    let mut random = vec![0u8; 1 << 20];
+    let mut state = 0x9E37_79B9_7F4A_7C15u64;
+    for byte in &mut random {
+        state ^= state << 13;
+        state ^= state >> 7;
+        state ^= state << 17;
+        *byte = state as u8;
+    }
+    cases.push((
+        "random bytes",
+        random,
+        |e| matches!(e, IngestError::NotMcap),
+        true,
+    ));
+
+    let mut random_after_magic = good[..8].to_vec();
+    random_after_magic.extend(std::iter::repeat_n(0xA5u8, 4096));
+    random_after_magic.extend_from_slice(&good[..8]);
+    cases.push((
+        "garbage between magics",
+        random_after_magic,
+        |e| matches!(e, IngestError::Container { .. }),
+        true,
+    ));
+
+    for fraction in [2, 3, 5] {
+        let cut = good.len() * (fraction - 1) / fraction;
+        cases.push((
+            "truncated",
+            good[..cut].to_vec(),
+            |e| matches!(e, IngestError::Truncated { .. }),
+            true,
+        ));
+    }
+
+    let without_cloud: Vec<_> = messages
+        .iter()
+        .filter(|m| m.kind != MessageKind::PointCloud2)
+        .cloned()
+        .collect();
+    cases.push((
+        "no point cloud",
+        to_mcap(&without_cloud, ChunkCompression::Zstd),
+        |e| matches!(e, IngestError::Scan(ScanError::NoPointCloud { .. })),
+        true,
+    ));
+
+    let without_info: Vec<_> = messages
+        .iter()
+        .filter(|m| m.kind != MessageKind::CameraInfo)
+        .cloned()
+        .collect();
+    cases.push((
+        "no camera info",
+        to_mcap(&without_info, ChunkCompression::Zstd),
+        |e| matches!(e, IngestError::Scan(ScanError::NoCameraInfo { .. })),
+        false,
+    ));
+
+    for compression in [ChunkCompression::Zstd, ChunkCompression::None] {
+        let mut claims_4_gib = to_mcap(&messages, compression);
+        patch_first_chunk_uncompressed_size(&mut claims_4_gib, 4 << 30);
+        cases.push((
+            "chunk claims 4 GiB",
+            claims_4_gib,
+            |e| {
+                matches!(
+                    e,
+                    IngestError::ChunkTooLarge {
+                        claimed_bytes: 4_294_967_296,
+                        ..
+                    }
+                )
+            },
+            true,
+        ));
+    }
+
+    let mut flipped = to_mcap(&messages, ChunkCompression::None);
+    let middle = flipped.len() / 2;
+    flipped[middle] ^= 0xFF;
+    cases.push((
+        "flipped byte in an uncompressed chunk",
+        flipped,
+        |e| matches!(e, IngestError::Container { .. }),
+        false,
+    ));
+
+    let short_cloud: Vec<_> = messages
+        .iter()
+        .map(|m| {
+            if m.kind != MessageKind::PointCloud2 {
+                return m.clone();
+            }
+            let msg = PointCloud2Msg::decode(&m.payload).unwrap();
+            let short = PointCloud2Msg {
+                data: &msg.data[..msg.data.len() / 2],
+                ..msg.clone()
+            };
+            EncodedMessage {
+                payload: short.encode(),
+                ..m.clone()
+            }
+        })
+        .collect();
+    cases.push((
+        "PointCloud2 data shorter than width × height × point_step",
+        to_mcap(&short_cloud, ChunkCompression::Zstd),
+        |e| {
+            matches!(
+                e,
+                IngestError::Scan(ScanError::PointCloudDataTooShort { .. })
+            )
+        },
+        true,
+    ));
+
+    for (name, bytes, is_expected, is_bounded) in &cases {
+        let (result, peak_bytes) = decode_measured(bytes);
+        let err = result.expect_err(name);
+        assert!(is_expected(&err), "{name}: unexpected error {err:?}");
+        assert!(!err.to_string().is_empty() && !err.code().is_empty());
+        // Twice the file, plus a fixed allowance for decompressor state (zstd's context).
+        let bound = 2 * bytes.len() + (1 << 20);
+        assert!(
+            !is_bounded || peak_bytes <= bound,
+            "{name}: decoding a {}-byte file allocated {peak_bytes} bytes at peak (bound {bound})",
+            bytes.len()
+        );
+        eprintln!(
+            "{name}: {} bytes → peak {peak_bytes} bytes → {err}",
+            bytes.len()
+        );
+    }
+}
