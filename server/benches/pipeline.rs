@@ -39,6 +39,14 @@ fn decoding(c: &mut Criterion) {
         return;
     };
     let limits = ScanLimits::default();
+    let scan = decode_mcap(&bytes, &limits).unwrap();
+    let params = MeshingParams::default();
+    let mut meshing = c.benchmark_group("meshing");
+    meshing.throughput(Throughput::Elements(scan.lidar.len() as u64));
+    meshing.bench_function("kitti_training_000003", |b| {
+        b.iter(|| build_mesh(black_box(&scan.lidar), &params).map(|m| m.triangles.len()));
+    });
+    meshing.finish();
     let mut group = c.benchmark_group("decode");
     group.throughput(Throughput::Bytes(bytes.len() as u64));
     group.bench_function("kitti_training_000003", |b| {

@@ -37,6 +37,11 @@ fn workspace_root() -> PathBuf {
         .map_or_else(|| PathBuf::from("."), Path::to_path_buf)
 }
 
+/// Cargo's target directory (`CARGO_TARGET_DIR` when set).
+fn target_dir(root: &Path) -> PathBuf {
+    std::env::var_os("CARGO_TARGET_DIR").map_or_else(|| root.join("target"), PathBuf::from)
+}
+
 fn step(title: &str) {
     eprintln!("\n==> {title}");
 }
@@ -116,7 +121,7 @@ fn wasm_bindgen_binary() -> PathBuf {
 fn build_web(root: &Path, release: bool) -> anyhow::Result<()> {
     setup()?;
     step("build-web: wasm client");
-    let target_dir = root.join("target").join("wasm");
+    let target_dir = target_dir(root).join("wasm");
     let mut build = cargo();
     build
         .args(["build", "-p", "xrcal-client", "--target", WASM_TARGET])
@@ -165,7 +170,7 @@ fn test(root: &Path, extra: &[String]) -> anyhow::Result<()> {
         "--target",
         WASM_TARGET,
         "--target-dir",
-        "target/wasm",
+        &target_dir(root).join("wasm").to_string_lossy(),
         "--",
         "-D",
         "warnings",
@@ -186,7 +191,7 @@ fn run_demo(root: &Path, extra: &[String]) -> anyhow::Result<()> {
     build_web(root, true)?;
     step("build xrcal");
     run(cargo().args(["build", "--release", "-p", "xrcal-server"]))?;
-    let xrcal = root.join("target").join("release").join("xrcal");
+    let xrcal = target_dir(root).join("release").join("xrcal");
     let data = root.join("xrcal-data");
     std::fs::create_dir_all(&data)?;
     let scan = data.join("demo-scan.mcap");
