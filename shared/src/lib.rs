@@ -4,10 +4,12 @@
 //! - [`camera`]: pinhole camera models with ROS distortion models.
 //! - [`scan`]: ROS 2 message decoding (CDR) into a [`scan::Scan`], with limits for untrusted input.
 //! - [`mesh`]: the paper's surface generation (§3.1) and a GLB writer.
+//! - [`protocol`]: REST and edit-stream wire types and the session state machine.
 //! - [`synth`]: procedural street scenes, a simulated spinning lidar and a rendered camera image.
 
 pub mod camera;
 pub mod mesh;
 pub mod pose;
+pub mod protocol;
 pub mod scan;
 pub mod synth;

@@ -1,0 +1,540 @@
+//! The wire types of the REST API and the session edit stream (INTERFACES.md), shared by the
+//! server and the browser client so both read and write exactly the same JSON.
+
+use serde::{Deserialize, Serialize};
+
+use crate::pose::RigidTransform;
+
+/// Where a job is in its life.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize, PartialOrd, Ord)]
+#[serde(rename_all = "snake_case")]
+pub enum JobStatus {
+    /// The scan is stored; meshing is queued.
+    Received,
+    /// A worker is meshing the scan.
+    Meshing,
+    /// Waiting for a person to claim it.
+    Ready,
+    /// A person holds the lease and is calibrating.
+    Claimed,
+    /// The person submitted a pose.
+    Submitted,
+    /// The result is available to the vehicle.
+    Delivered,
+    /// Given up; `error` says why.
+    Failed,
+}
+
+impl JobStatus {
+    /// Every status, in the order of the flow.
+    pub const ALL: [JobStatus; 7] = [
+        JobStatus::Received,
+        JobStatus::Meshing,
+        JobStatus::Ready,
+        JobStatus::Claimed,
+        JobStatus::Submitted,
+        JobStatus::Delivered,
+        JobStatus::Failed,
+    ];
+
+    /// The snake_case name used in JSON and in the database.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            JobStatus::Received => "received",
+            JobStatus::Meshing => "meshing",
+            JobStatus::Ready => "ready",
+            JobStatus::Claimed => "claimed",
+            JobStatus::Submitted => "submitted",
+            JobStatus::Delivered => "delivered",
+            JobStatus::Failed => "failed",
+        }
+    }
+
+    /// Parses the snake_case name.
+    pub fn parse(name: &str) -> Option<Self> {
+        Self::ALL.into_iter().find(|s| s.as_str() == name)
+    }
+}
+
+/// A pinned correspondence: the surface point `point_in_lidar` must project to `pixel`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Anchor {
+    /// Client-chosen identifier, unique within the session.
+    pub id: String,
+    /// The 3D point on the lidar surface, metres, lidar frame.
+    pub point_in_lidar: [f64; 3],
+    /// The (distorted) image pixel `(u, v)` that must land on it.
+    pub pixel: [f64; 2],
+}
+
+/// One change a person makes in a calibration session.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case", deny_unknown_fields)]
+pub enum Edit {
+    /// Moves the camera.
+    SetPose {
+        /// The new `camera_from_lidar`.
+        camera_from_lidar: RigidTransform,
+    },
+    /// Pins a new anchor.
+    AddAnchor(Anchor),
+    /// Moves an existing anchor (same `id`).
+    MoveAnchor(Anchor),
+    /// Removes an anchor.
+    RemoveAnchor {
+        /// The anchor's id.
+        id: String,
+    },
+    /// Reverts the most recent edit that is not undone yet.
+    Undo {},
+    /// Re-applies the most recently undone edit.
+    Redo {},
+}
+
+/// Client → server frame: `{"seq": N, "edit": {...}}`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ClientFrame {
+    /// Increases by one per edit, starting at 1.
+    pub seq: u64,
+    /// The edit.
+    pub edit: Edit,
+}
+
+/// The state of a session, sent on connect.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SessionSnapshot {
+    /// The last durable edit's `seq` (0 before the first edit).
+    pub last_seq: u64,
+    /// The current pose.
+    pub camera_from_lidar: RigidTransform,
+    /// The current anchors.
+    pub anchors: Vec<Anchor>,
+    /// Whether an undo / a redo would do something.
+    #[serde(default)]
+    pub can_undo: bool,
+    /// See `can_undo`.
+    #[serde(default)]
+    pub can_redo: bool,
+}
+
+/// An error sent over the edit stream.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct ErrorBody {
+    /// snake_case code.
+    pub code: String,
+    /// What is wrong and what to do.
+    pub message: String,
+}
+
+/// Uncertainty of a pose, one standard deviation.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Uncertainty {
+    /// Rotation, degrees.
+    pub rotation_deg: f64,
+    /// Translation, metres.
+    pub translation_m: f64,
+}
+
+/// An automatic refinement's result, offered to the person.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Proposal {
+    /// Identifies the refinement request.
+    pub refine_id: String,
+    /// The pose it started from.
+    pub initial: RigidTransform,
+    /// The refined pose.
+    pub camera_from_lidar: RigidTransform,
+    /// Cost at the start.
+    pub cost_initial: f64,
+    /// Cost at the end.
+    pub cost_final: f64,
+    /// Estimated uncertainty of the refined pose.
+    pub uncertainty: Uncertainty,
+}
+
+/// Server → client frame.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ServerFrame {
+    /// Edit `N` is durable.
+    Ack(u64),
+    /// The whole state (on connect, and after an error).
+    State(SessionSnapshot),
+    /// A refinement result to accept (send it as a `set_pose`) or ignore.
+    Proposal(Proposal),
+    /// Something was refused.
+    Error(ErrorBody),
+}
+
+/// Mesh size of a job's scan.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub struct MeshCounts {
+    /// Vertices.
+    pub vertices: u64,
+    /// Triangles.
+    pub triangles: u64,
+}
+
+/// One entry of a job's history.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct StatusChange {
+    /// The status entered.
+    pub status: JobStatus,
+    /// When, RFC 3339.
+    pub at: String,
+    /// Why (for `failed`) or by whom.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub detail: Option<String>,
+}
+
+/// The delivered extrinsic.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct JobResult {
+    /// Maps lidar points into the camera optical frame (x right, y down, z forward).
+    pub camera_from_lidar: RigidTransform,
+    /// Uncertainty when refinement estimated one.
+    pub uncertainty: Option<Uncertainty>,
+    /// `manual` or `manual+refined`.
+    pub method: String,
+    /// When it was delivered, RFC 3339.
+    pub delivered_at: String,
+}
+
+/// `GET /jobs/{id}`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct JobView {
+    /// The job.
+    pub job_id: String,
+    /// The vehicle that uploaded the scan.
+    pub vehicle_id: String,
+    /// The scan it belongs to.
+    pub scan_id: String,
+    /// The camera (its `frame_id`).
+    pub camera: String,
+    /// Where it is.
+    pub status: JobStatus,
+    /// RFC 3339.
+    pub created_at: String,
+    /// RFC 3339.
+    pub updated_at: String,
+    /// Why it failed.
+    pub error: Option<String>,
+    /// Mesh size once meshed.
+    pub mesh: Option<MeshCounts>,
+    /// The result once delivered.
+    pub result: Option<JobResult>,
+    /// Every transition, oldest first.
+    pub history: Vec<StatusChange>,
+}
+
+/// `GET /jobs`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct JobList {
+    /// Newest first.
+    pub jobs: Vec<JobView>,
+    /// Pass as `cursor` for the next page; `null` on the last.
+    pub next_cursor: Option<String>,
+}
+
+/// One job made by an upload.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct UploadedJob {
+    /// The job.
+    pub job_id: String,
+    /// Its camera.
+    pub camera: String,
+    /// Its status at upload.
+    pub status: JobStatus,
+}
+
+/// `POST /scans` → 201.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct UploadResponse {
+    /// The stored scan.
+    pub scan_id: String,
+    /// One job per camera.
+    pub jobs: Vec<UploadedJob>,
+}
+
+/// Every HTTP error body: `{"error": {"code", "message"}}`.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct ApiError {
+    /// The error.
+    pub error: ErrorBody,
+}
+
+/// Why an edit cannot be applied.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum EditError {
+    /// `add_anchor` with an id that exists.
+    #[error("an anchor with id '{id}' exists; use move_anchor to move it")]
+    DuplicateAnchor { id: String },
+    /// `move_anchor` / `remove_anchor` of an unknown id.
+    #[error("no anchor with id '{id}'")]
+    UnknownAnchor { id: String },
+    /// A non-finite coordinate.
+    #[error("anchor '{id}' has a non-finite coordinate")]
+    NonFiniteAnchor { id: String },
+    /// Too many anchors.
+    #[error("a session holds at most {limit} anchors")]
+    TooManyAnchors { limit: usize },
+}
+
+/// Most anchors in one session.
+pub const MAX_ANCHORS: usize = 64;
+
+/// The content that undo and redo move between.
+#[derive(Debug, Clone, PartialEq)]
+struct Content {
+    camera_from_lidar: RigidTransform,
+    anchors: Vec<Anchor>,
+}
+
+/// A session's state machine: applies edits (with undo and redo) exactly the same way on the
+/// server, which replays its durable edit log, and in the client.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SessionModel {
+    current: Content,
+    undo_stack: Vec<Content>,
+    redo_stack: Vec<Content>,
+    last_seq: u64,
+}
+
+impl SessionModel {
+    /// A fresh session at the vehicle's initial guess.
+    pub fn new(initial: RigidTransform) -> Self {
+        Self {
+            current: Content {
+                camera_from_lidar: initial,
+                anchors: Vec::new(),
+            },
+            undo_stack: Vec::new(),
+            redo_stack: Vec::new(),
+            last_seq: 0,
+        }
+    }
+
+    /// The current pose.
+    pub fn camera_from_lidar(&self) -> RigidTransform {
+        self.current.camera_from_lidar
+    }
+
+    /// The current anchors.
+    pub fn anchors(&self) -> &[Anchor] {
+        &self.current.anchors
+    }
+
+    /// The last applied `seq`.
+    pub fn last_seq(&self) -> u64 {
+        self.last_seq
+    }
+
+    /// Checks an edit without applying it.
+    pub fn check(&self, edit: &Edit) -> Result<(), EditError> {
+        self.clone().apply_content(edit)
+    }
+
+    /// Applies edit number `seq`. The caller checks that `seq` is `last_seq + 1`.
+    pub fn apply(&mut self, seq: u64, edit: &Edit) -> Result<(), EditError> {
+        self.apply_content(edit)?;
+        self.last_seq = seq;
+        Ok(())
+    }
+
+    fn apply_content(&mut self, edit: &Edit) -> Result<(), EditError> {
+        let anchor_index = |anchors: &[Anchor], id: &str| anchors.iter().position(|a| a.id == id);
+        let check_finite = |a: &Anchor| {
+            if a.point_in_lidar
+                .iter()
+                .chain(a.pixel.iter())
+                .all(|v| v.is_finite())
+            {
+                Ok(())
+            } else {
+                Err(EditError::NonFiniteAnchor { id: a.id.clone() })
+            }
+        };
+        let mut next = self.current.clone();
+        match edit {
+            Edit::Undo {} => {
+                if let Some(previous) = self.undo_stack.pop() {
+                    self.redo_stack
+                        .push(std::mem::replace(&mut self.current, previous));
+                }
+                return Ok(());
+            }
+            Edit::Redo {} => {
+                if let Some(undone) = self.redo_stack.pop() {
+                    self.undo_stack
+                        .push(std::mem::replace(&mut self.current, undone));
+                }
+                return Ok(());
+            }
+            Edit::SetPose { camera_from_lidar } => next.camera_from_lidar = *camera_from_lidar,
+            Edit::AddAnchor(anchor) => {
+                check_finite(anchor)?;
+                if anchor_index(&next.anchors, &anchor.id).is_some() {
+                    return Err(EditError::DuplicateAnchor {
+                        id: anchor.id.clone(),
+                    });
+                }
+                if next.anchors.len() >= MAX_ANCHORS {
+                    return Err(EditError::TooManyAnchors { limit: MAX_ANCHORS });
+                }
+                next.anchors.push(anchor.clone());
+            }
+            Edit::MoveAnchor(anchor) => {
+                check_finite(anchor)?;
+                let i = anchor_index(&next.anchors, &anchor.id).ok_or_else(|| {
+                    EditError::UnknownAnchor {
+                        id: anchor.id.clone(),
+                    }
+                })?;
+                next.anchors[i] = anchor.clone();
+            }
+            Edit::RemoveAnchor { id } => {
+                let i = anchor_index(&next.anchors, id)
+                    .ok_or_else(|| EditError::UnknownAnchor { id: id.clone() })?;
+                next.anchors.remove(i);
+            }
+        }
+        self.undo_stack
+            .push(std::mem::replace(&mut self.current, next));
+        self.redo_stack.clear();
+        Ok(())
+    }
+
+    /// The state as sent on connect.
+    pub fn snapshot(&self) -> SessionSnapshot {
+        SessionSnapshot {
+            last_seq: self.last_seq,
+            camera_from_lidar: self.current.camera_from_lidar,
+            anchors: self.current.anchors.clone(),
+            can_undo: !self.undo_stack.is_empty(),
+            can_redo: !self.redo_stack.is_empty(),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use glam::DVec3;
+
+    fn pose(x: f64) -> RigidTransform {
+        RigidTransform::from_rotation_vector(DVec3::new(0.0, 0.1, 0.0), DVec3::new(x, 0.0, 0.0))
+    }
+
+    fn anchor(id: &str, u: f64) -> Anchor {
+        Anchor {
+            id: id.into(),
+            point_in_lidar: [1.0, 2.0, 3.0],
+            pixel: [u, 20.0],
+        }
+    }
+
+    #[test]
+    fn frames_have_the_documented_json_shape() {
+        let frame: ClientFrame = serde_json::from_str(
+            r#"{"seq": 3, "edit": {"add_anchor": {"id": "a1", "point_in_lidar": [1,2,3], "pixel": [4,5]}}}"#,
+        )
+        .unwrap();
+        assert_eq!(
+            frame,
+            ClientFrame {
+                seq: 3,
+                edit: Edit::AddAnchor(Anchor {
+                    id: "a1".into(),
+                    point_in_lidar: [1.0, 2.0, 3.0],
+                    pixel: [4.0, 5.0]
+                })
+            }
+        );
+        let undo: ClientFrame =
+            serde_json::from_str(r#"{"seq": 4, "edit": {"undo": {}}}"#).unwrap();
+        assert_eq!(undo.edit, Edit::Undo {});
+        let set_pose = serde_json::to_value(Edit::SetPose {
+            camera_from_lidar: RigidTransform::IDENTITY,
+        })
+        .unwrap();
+        assert_eq!(
+            set_pose["set_pose"]["camera_from_lidar"][3],
+            serde_json::json!([0.0, 0.0, 0.0, 1.0])
+        );
+        assert_eq!(
+            serde_json::to_string(&ServerFrame::Ack(7)).unwrap(),
+            r#"{"ack":7}"#
+        );
+        let bad = serde_json::from_str::<ClientFrame>(
+            r#"{"seq": 1, "edit": {"set_pose": {"camera_from_lidar": [[2,0,0,0],[0,1,0,0],[0,0,1,0],[0,0,0,1]]}}}"#,
+        );
+        assert!(bad.is_err(), "a non-rigid pose is refused");
+    }
+
+    #[test]
+    fn undo_and_redo_walk_the_history() {
+        let mut model = SessionModel::new(pose(0.0));
+        model
+            .apply(
+                1,
+                &Edit::SetPose {
+                    camera_from_lidar: pose(1.0),
+                },
+            )
+            .unwrap();
+        model.apply(2, &Edit::AddAnchor(anchor("a", 10.0))).unwrap();
+        model
+            .apply(3, &Edit::MoveAnchor(anchor("a", 11.0)))
+            .unwrap();
+        model.apply(4, &Edit::Undo {}).unwrap();
+        assert_eq!(model.anchors()[0].pixel[0], 10.0);
+        model.apply(5, &Edit::Undo {}).unwrap();
+        assert!(model.anchors().is_empty());
+        model.apply(6, &Edit::Redo {}).unwrap();
+        assert_eq!(model.anchors().len(), 1);
+        model
+            .apply(
+                7,
+                &Edit::SetPose {
+                    camera_from_lidar: pose(2.0),
+                },
+            )
+            .unwrap();
+        let snapshot = model.snapshot();
+        assert!(
+            !snapshot.can_redo && snapshot.can_undo,
+            "a new edit clears the redo stack"
+        );
+        assert_eq!(snapshot.last_seq, 7);
+        assert_eq!(model.camera_from_lidar().translation_m.x, 2.0);
+        for _ in 0..10 {
+            model.apply(8, &Edit::Undo {}).unwrap();
+        }
+        assert_eq!(
+            model.camera_from_lidar().translation_m.x,
+            0.0,
+            "undo stops at the initial pose"
+        );
+    }
+
+    #[test]
+    fn bad_edits_change_nothing() {
+        let mut model = SessionModel::new(pose(0.0));
+        model.apply(1, &Edit::AddAnchor(anchor("a", 1.0))).unwrap();
+        let before = model.clone();
+        assert!(matches!(
+            model.apply(2, &Edit::AddAnchor(anchor("a", 2.0))),
+            Err(EditError::DuplicateAnchor { .. })
+        ));
+        assert!(matches!(
+            model.apply(2, &Edit::RemoveAnchor { id: "zz".into() }),
+            Err(EditError::UnknownAnchor { .. })
+        ));
+        assert!(matches!(
+            model.apply(2, &Edit::MoveAnchor(anchor("b", f64::NAN))),
+            Err(EditError::NonFiniteAnchor { .. })
+        ));
+        assert_eq!(model, before);
+    }
+}
