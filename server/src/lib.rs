@@ -1,6 +1,17 @@
 //! The xrcal service and command line. `main.rs` only parses arguments; everything else lives
 //! here so tests and benchmarks use the same code.
 
+pub mod auth;
+pub mod blobs;
 pub mod cli;
+pub mod config;
+pub mod demo;
+pub mod export;
+pub mod http;
 pub mod ingest;
+pub mod jobs;
 pub mod mcap_write;
+pub mod metrics;
+pub mod notify;
+pub mod render;
+pub mod storage;

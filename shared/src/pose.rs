@@ -251,6 +251,55 @@ impl<'de> Deserialize<'de> for RigidTransform {
     }
 }
 
+/// A rigid transform that keeps the exact matrix it came with, so a pose a person submits is
+/// delivered bit for bit (a matrix → quaternion → matrix trip changes the last digits).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PoseMatrix {
+    matrix: RowMajor4x4,
+    transform: RigidTransform,
+}
+
+impl PoseMatrix {
+    /// Checks that `matrix` is rigid and keeps it as given.
+    pub fn new(matrix: RowMajor4x4) -> Result<Self, PoseError> {
+        Ok(Self {
+            matrix,
+            transform: RigidTransform::from_row_major(&matrix)?,
+        })
+    }
+
+    /// The matrix, exactly as given.
+    pub fn matrix(&self) -> &RowMajor4x4 {
+        &self.matrix
+    }
+
+    /// The transform, for computation.
+    pub fn transform(&self) -> RigidTransform {
+        self.transform
+    }
+}
+
+impl From<RigidTransform> for PoseMatrix {
+    fn from(transform: RigidTransform) -> Self {
+        Self {
+            matrix: transform.to_row_major(),
+            transform,
+        }
+    }
+}
+
+impl Serialize for PoseMatrix {
+    fn serialize<S: serde::Serializer>(&self, serializer: S) -> Result<S::Ok, S::Error> {
+        self.matrix.serialize(serializer)
+    }
+}
+
+impl<'de> Deserialize<'de> for PoseMatrix {
+    fn deserialize<D: serde::Deserializer<'de>>(deserializer: D) -> Result<Self, D::Error> {
+        PoseMatrix::new(RowMajor4x4::deserialize(deserializer)?).map_err(serde::de::Error::custom)
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -302,6 +351,19 @@ mod tests {
         assert_eq!(
             RigidTransform::from_row_major(&m),
             Err(PoseError::NotFinite { row: 1, col: 3 })
+        );
+    }
+
+    #[test]
+    fn pose_matrices_round_trip_exactly() {
+        let m = sample().to_row_major();
+        let text = serde_json::to_string(&PoseMatrix::new(m).unwrap()).unwrap();
+        let back: PoseMatrix = serde_json::from_str(&text).unwrap();
+        assert_eq!(back.matrix(), &m, "bit for bit");
+        let mut bent = m;
+        bent[0][1] += 0.1;
+        assert!(
+            serde_json::from_str::<PoseMatrix>(&serde_json::to_string(&bent).unwrap()).is_err()
         );
     }
 

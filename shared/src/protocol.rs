@@ -3,7 +3,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::pose::RigidTransform;
+use crate::pose::PoseMatrix;
 
 /// Where a job is in its life.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize, PartialOrd, Ord)]
@@ -74,7 +74,7 @@ pub enum Edit {
     /// Moves the camera.
     SetPose {
         /// The new `camera_from_lidar`.
-        camera_from_lidar: RigidTransform,
+        camera_from_lidar: PoseMatrix,
     },
     /// Pins a new anchor.
     AddAnchor(Anchor),
@@ -107,7 +107,7 @@ pub struct SessionSnapshot {
     /// The last durable edit's `seq` (0 before the first edit).
     pub last_seq: u64,
     /// The current pose.
-    pub camera_from_lidar: RigidTransform,
+    pub camera_from_lidar: PoseMatrix,
     /// The current anchors.
     pub anchors: Vec<Anchor>,
     /// Whether an undo / a redo would do something.
@@ -142,9 +142,9 @@ pub struct Proposal {
     /// Identifies the refinement request.
     pub refine_id: String,
     /// The pose it started from.
-    pub initial: RigidTransform,
+    pub initial: PoseMatrix,
     /// The refined pose.
-    pub camera_from_lidar: RigidTransform,
+    pub camera_from_lidar: PoseMatrix,
     /// Cost at the start.
     pub cost_initial: f64,
     /// Cost at the end.
@@ -192,7 +192,7 @@ pub struct StatusChange {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct JobResult {
     /// Maps lidar points into the camera optical frame (x right, y down, z forward).
-    pub camera_from_lidar: RigidTransform,
+    pub camera_from_lidar: PoseMatrix,
     /// Uncertainty when refinement estimated one.
     pub uncertainty: Option<Uncertainty>,
     /// `manual` or `manual+refined`.
@@ -287,7 +287,7 @@ pub const MAX_ANCHORS: usize = 64;
 /// The content that undo and redo move between.
 #[derive(Debug, Clone, PartialEq)]
 struct Content {
-    camera_from_lidar: RigidTransform,
+    camera_from_lidar: PoseMatrix,
     anchors: Vec<Anchor>,
 }
 
@@ -303,7 +303,7 @@ pub struct SessionModel {
 
 impl SessionModel {
     /// A fresh session at the vehicle's initial guess.
-    pub fn new(initial: RigidTransform) -> Self {
+    pub fn new(initial: PoseMatrix) -> Self {
         Self {
             current: Content {
                 camera_from_lidar: initial,
@@ -315,8 +315,8 @@ impl SessionModel {
         }
     }
 
-    /// The current pose.
-    pub fn camera_from_lidar(&self) -> RigidTransform {
+    /// The current pose, exactly as the last `set_pose` gave it.
+    pub fn camera_from_lidar(&self) -> PoseMatrix {
         self.current.camera_from_lidar
     }
 
@@ -420,10 +420,12 @@ impl SessionModel {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::pose::RigidTransform;
     use glam::DVec3;
 
-    fn pose(x: f64) -> RigidTransform {
+    fn pose(x: f64) -> PoseMatrix {
         RigidTransform::from_rotation_vector(DVec3::new(0.0, 0.1, 0.0), DVec3::new(x, 0.0, 0.0))
+            .into()
     }
 
     fn anchor(id: &str, u: f64) -> Anchor {
@@ -455,7 +457,7 @@ mod tests {
             serde_json::from_str(r#"{"seq": 4, "edit": {"undo": {}}}"#).unwrap();
         assert_eq!(undo.edit, Edit::Undo {});
         let set_pose = serde_json::to_value(Edit::SetPose {
-            camera_from_lidar: RigidTransform::IDENTITY,
+            camera_from_lidar: RigidTransform::IDENTITY.into(),
         })
         .unwrap();
         assert_eq!(
@@ -507,12 +509,12 @@ mod tests {
             "a new edit clears the redo stack"
         );
         assert_eq!(snapshot.last_seq, 7);
-        assert_eq!(model.camera_from_lidar().translation_m.x, 2.0);
+        assert_eq!(model.camera_from_lidar().transform().translation_m.x, 2.0);
         for _ in 0..10 {
             model.apply(8, &Edit::Undo {}).unwrap();
         }
         assert_eq!(
-            model.camera_from_lidar().translation_m.x,
+            model.camera_from_lidar().transform().translation_m.x,
             0.0,
             "undo stops at the initial pose"
         );

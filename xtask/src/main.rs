@@ -3,7 +3,7 @@
 //! - `cargo xtask test`: installs what is missing, then fmt check, clippy (native and wasm32),
 //!   every test, and the web build.
 //! - `cargo xtask build-web`: builds the wasm client into `web/pkg/`.
-//! - `cargo xtask run`: builds everything and runs the demo.
+//! - `cargo xtask run`: builds everything and runs `xrcal serve --demo`.
 //! - `cargo xtask setup`: only the installation step of `test`.
 
 use std::path::{Path, PathBuf};
@@ -192,23 +192,9 @@ fn run_demo(root: &Path, extra: &[String]) -> anyhow::Result<()> {
     step("build xrcal");
     run(cargo().args(["build", "--release", "-p", "xrcal-server"]))?;
     let xrcal = target_dir(root).join("release").join("xrcal");
-    let data = root.join("xrcal-data");
-    std::fs::create_dir_all(&data)?;
-    let scan = data.join("demo-scan.mcap");
-    step("synthesize a demo scan");
+    step("xrcal serve --demo (Ctrl-C stops it)");
     run(Command::new(&xrcal)
-        .arg("synth")
-        .arg("--out")
-        .arg(&scan)
-        .args(extra))?;
-    step("inspect it");
-    run(Command::new(&xrcal).arg("inspect").arg(&scan))?;
-    step("mesh it");
-    run(Command::new(&xrcal)
-        .arg("mesh")
-        .arg(&scan)
-        .arg("-o")
-        .arg(data.join("demo-mesh.glb"))
-        .arg("--json"))?;
-    Ok(())
+        .args(["serve", "--demo"])
+        .args(extra)
+        .env("XRCAL_WEB_DIR", root.join("web")))
 }

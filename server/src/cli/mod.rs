@@ -9,9 +9,13 @@ use serde_json::json;
 use crate::ingest::{IngestError, decode_mcap};
 use xrcal_shared::scan::{Scan, ScanLimits};
 
+mod admin;
+mod export;
 mod inspect;
 mod mesh;
+pub mod serve;
 mod synth;
+mod upload;
 
 /// xrcal: remote camera-to-lidar calibration.
 #[derive(Debug, Parser)]
@@ -29,6 +33,14 @@ enum Command {
     Mesh(mesh::MeshArgs),
     /// Writes a synthetic scan of a procedural street with known truth.
     Synth(synth::SynthArgs),
+    /// Runs the service.
+    Serve(serve::ServeArgs),
+    /// Administration: tokens.
+    Admin(admin::AdminArgs),
+    /// Uploads a scan (retrying safely) and optionally waits for the result.
+    Upload(upload::UploadArgs),
+    /// Writes a delivered result in a vehicle stack's format.
+    Export(export::ExportArgs),
 }
 
 /// Runs a parsed command line.
@@ -37,6 +49,10 @@ pub fn run(cli: Cli) -> ExitCode {
         Command::Inspect(args) => inspect::run(&args),
         Command::Mesh(args) => mesh::run(&args),
         Command::Synth(args) => synth::run(&args),
+        Command::Serve(args) => serve::run(&args),
+        Command::Admin(args) => admin::run(&args),
+        Command::Upload(args) => upload::run(&args),
+        Command::Export(args) => export::run(&args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
@@ -64,6 +80,42 @@ pub(crate) struct Failure {
 }
 
 impl Failure {
+    pub(crate) fn usage(message: impl Into<String>) -> Self {
+        Self {
+            code: "usage",
+            message: message.into(),
+            exit_code: 2,
+            as_json: false,
+        }
+    }
+
+    pub(crate) fn not_found(message: impl Into<String>) -> Self {
+        Self {
+            code: "not_found",
+            message: message.into(),
+            exit_code: 4,
+            as_json: false,
+        }
+    }
+
+    pub(crate) fn refused(message: impl Into<String>) -> Self {
+        Self {
+            code: "refused",
+            message: message.into(),
+            exit_code: 3,
+            as_json: false,
+        }
+    }
+
+    pub(crate) fn timeout(message: impl Into<String>) -> Self {
+        Self {
+            code: "timeout",
+            message: message.into(),
+            exit_code: 5,
+            as_json: false,
+        }
+    }
+
     pub(crate) fn io(path: &Path, e: &std::io::Error, as_json: bool) -> Self {
         Self {
             code: "io",

@@ -3,6 +3,9 @@
 
 use std::path::{Path, PathBuf};
 
+pub mod db;
+pub mod server;
+
 /// The real scans in `../shared/data`, or `None` (with a message) when they are not there.
 /// `XRCAL_SHARED_DATA` overrides the location.
 pub fn shared_data_dir() -> Option<PathBuf> {

@@ -7,7 +7,7 @@ use super::messages::{
     CameraInfoMsg, CompressedImageMsg, Header, MessageKind, PointCloud2Msg, PointField,
     RegionOfInterest, TfMessageMsg, TransformStampedMsg,
 };
-use super::{CameraFrame, Scan};
+use super::{CameraFrame, RgbImage, Scan};
 use crate::camera::{CameraModel, Distortion};
 
 /// One serialised message, ready for a container writer.
@@ -25,15 +25,17 @@ pub struct EncodedMessage {
 #[derive(Debug, thiserror::Error)]
 pub enum EncodeError {
     /// The image does not hold `width × height × 3` bytes.
-    #[error("camera '{camera}': image has {actual} bytes, expected {expected}")]
-    ImageSize {
-        camera: String,
-        expected: usize,
-        actual: usize,
-    },
+    #[error("the image has {actual} bytes, expected {expected}")]
+    ImageSize { expected: usize, actual: usize },
     /// PNG encoding failed.
-    #[error("camera '{camera}': PNG encoding failed: {message}")]
-    Png { camera: String, message: String },
+    #[error("PNG encoding failed: {message}")]
+    Png { message: String },
+    /// A camera's image could not be encoded.
+    #[error("camera '{camera}': {source}")]
+    Camera {
+        camera: String,
+        source: Box<EncodeError>,
+    },
 }
 
 /// ROS `CameraInfo` fields (`distortion_model`, `D`, `K`) for a camera model.
@@ -57,23 +59,29 @@ fn header(frame_id: &str, stamp_ns: u64) -> Header {
     }
 }
 
-fn encode_png(camera: &CameraFrame) -> Result<Vec<u8>, EncodeError> {
-    let image = &camera.image;
+/// Encodes an image as PNG.
+pub fn encode_png(image: &RgbImage) -> Result<Vec<u8>, EncodeError> {
     let expected = image.width as usize * image.height as usize * 3;
-    let buffer = image::RgbImage::from_raw(image.width, image.height, image.pixels.clone())
-        .ok_or_else(|| EncodeError::ImageSize {
-            camera: camera.name.clone(),
+    let buffer = image::RgbImage::from_raw(image.width, image.height, image.pixels.clone()).ok_or(
+        EncodeError::ImageSize {
             expected,
             actual: image.pixels.len(),
-        })?;
+        },
+    )?;
     let mut png = Vec::new();
     buffer
         .write_to(&mut Cursor::new(&mut png), image::ImageFormat::Png)
         .map_err(|e| EncodeError::Png {
-            camera: camera.name.clone(),
             message: e.to_string(),
         })?;
     Ok(png)
+}
+
+fn encode_camera_png(camera: &CameraFrame) -> Result<Vec<u8>, EncodeError> {
+    encode_png(&camera.image).map_err(|e| EncodeError::Camera {
+        camera: camera.name.clone(),
+        source: Box::new(e),
+    })
 }
 
 /// Serialises a scan: `/tf_static` (every static transform), the point cloud (`x y z intensity`
@@ -155,7 +163,7 @@ pub fn encode_scan(scan: &Scan, stamp_ns: u64) -> Result<Vec<EncodedMessage>, En
     });
 
     for camera in &scan.cameras {
-        let png = encode_png(camera)?;
+        let png = encode_camera_png(camera)?;
         let image = CompressedImageMsg {
             header: header(&camera.name, stamp_ns),
             format: "png".into(),

@@ -1,0 +1,143 @@
+//! `xrcal serve [--listen ADDR] [--database URL] [--blobs URL] [--demo]`.
+
+use std::net::SocketAddr;
+use std::sync::Arc;
+
+use anyhow::Context;
+
+use super::Failure;
+use crate::config::ServiceConfig;
+use crate::http::{AppState, app};
+use crate::metrics::{Metrics, RateLimiter};
+use crate::notify::Notifier;
+use crate::storage::Store;
+
+#[derive(Debug, clap::Args)]
+pub(crate) struct ServeArgs {
+    /// Address to listen on (default 127.0.0.1:8080, or XRCAL_LISTEN).
+    #[arg(long)]
+    listen: Option<SocketAddr>,
+    /// sqlite://PATH or postgres://… (default sqlite://xrcal-data/xrcal.db, or XRCAL_DATABASE_URL).
+    #[arg(long)]
+    database: Option<String>,
+    /// file://PATH (default file://xrcal-data/blobs, or XRCAL_BLOBS_URL).
+    #[arg(long)]
+    blobs: Option<String>,
+    /// Add a synthetic scan as a ready job and print a staff and a vehicle token.
+    #[arg(long)]
+    demo: bool,
+}
+
+/// Builds the shared state: database (migrated), blobs, notifier, metrics.
+pub async fn build_state(config: ServiceConfig) -> anyhow::Result<AppState> {
+    let store = Store::connect(&config.storage.database_url)
+        .await
+        .with_context(|| {
+            format!(
+                "opening the database {}",
+                redact(&config.storage.database_url)
+            )
+        })?;
+    let blobs = crate::blobs::open(&config.storage.blobs_url)?;
+    let upload_limiter = Arc::new(RateLimiter::new(
+        config.upload.per_minute,
+        config.upload.burst,
+    ));
+    Ok(AppState {
+        store,
+        blobs,
+        config: Arc::new(config),
+        notifier: Notifier::new(),
+        metrics: Arc::new(Metrics::default()),
+        upload_limiter,
+    })
+}
+
+/// Hides a password in a database URL.
+pub fn redact(url: &str) -> String {
+    match (url.find("://"), url.rfind('@')) {
+        (Some(scheme_end), Some(at)) if at > scheme_end => {
+            let credentials = &url[scheme_end + 3..at];
+            match credentials.split_once(':') {
+                Some((user, _)) => format!("{}{user}:***{}", &url[..scheme_end + 3], &url[at..]),
+                None => url.to_owned(),
+            }
+        }
+        _ => url.to_owned(),
+    }
+}
+
+async fn shutdown_signal() {
+    let ctrl_c = async {
+        let _ = tokio::signal::ctrl_c().await;
+    };
+    let terminate = async {
+        match tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()) {
+            Ok(mut signal) => {
+                signal.recv().await;
+            }
+            Err(_) => std::future::pending::<()>().await,
+        }
+    };
+    tokio::select! { () = ctrl_c => {}, () = terminate => {} }
+    tracing::info!("shutting down");
+}
+
+async fn serve(args: &ServeArgs) -> anyhow::Result<()> {
+    let config = ServiceConfig::from_env(args.listen, args.database.clone(), args.blobs.clone())?;
+    let listen = config.http.listen;
+    let state = build_state(config).await?;
+    state.notifier.spawn_database_listener(state.store.clone());
+    crate::jobs::spawn_workers(&state);
+    let listener = tokio::net::TcpListener::bind(listen)
+        .await
+        .with_context(|| format!("binding {listen}"))?;
+    let local = listener.local_addr()?;
+    tracing::info!(database = %redact(&state.config.storage.database_url), blobs = %state.config.storage.blobs_url, "xrcal serving on http://{local}");
+    let server =
+        axum::serve(listener, app(state.clone())).with_graceful_shutdown(shutdown_signal());
+    let serving = tokio::spawn(async move { server.await });
+    if args.demo {
+        let demo = crate::demo::prepare(&state).await?;
+        println!("xrcal demo is ready");
+        println!("  staff token:   {}", demo.staff.secret);
+        println!(
+            "  vehicle token: {} (vehicle {})",
+            demo.vehicle.secret,
+            crate::demo::DEMO_VEHICLE
+        );
+        println!(
+            "  open: http://{local}/calibrate.html?job={}#token={}",
+            demo.job_id, demo.staff.secret
+        );
+    }
+    println!("xrcal listening on http://{local}");
+    serving.await??;
+    Ok(())
+}
+
+/// Logs as JSON when `XRCAL_LOG_FORMAT=json`, else as text; filter with `RUST_LOG`.
+pub fn init_logging() {
+    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info,sqlx=warn,tower_http=info"));
+    let builder = tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_writer(std::io::stderr);
+    let result = if std::env::var("XRCAL_LOG_FORMAT").as_deref() == Ok("json") {
+        builder.json().try_init()
+    } else {
+        builder.try_init()
+    };
+    if result.is_err() {
+        eprintln!("logging was already initialised");
+    }
+}
+
+pub(crate) fn run(args: &ServeArgs) -> Result<(), Failure> {
+    init_logging();
+    let runtime =
+        tokio::runtime::Runtime::new().map_err(|e| Failure::internal(&e.into(), false))?;
+    runtime
+        .block_on(serve(args))
+        .map_err(|e| Failure::internal(&e, false))
+}

@@ -1,0 +1,186 @@
+//! `xrcal upload --server URL --token T FILE.mcap [--wait SECS]`: uploads with safe retries (the
+//! idempotency key is the file's SHA-256, so a retry can never create a second scan), then
+//! optionally long-polls every job's result.
+
+use std::path::PathBuf;
+use std::time::{Duration, Instant};
+
+use base64::Engine as _;
+use sha2::{Digest, Sha256};
+use xrcal_shared::protocol::UploadResponse;
+
+use super::Failure;
+
+#[derive(Debug, clap::Args)]
+pub(crate) struct UploadArgs {
+    /// The server, e.g. http://127.0.0.1:8080.
+    #[arg(long)]
+    server: String,
+    /// A vehicle token.
+    #[arg(long, env = "XRCAL_TOKEN", hide_env_values = true)]
+    token: String,
+    /// The scan.
+    file: PathBuf,
+    /// Wait up to this many seconds for the delivered extrinsic and print it.
+    #[arg(long)]
+    wait: Option<f64>,
+    /// Upload attempts before giving up.
+    #[arg(long, default_value_t = 6)]
+    attempts: u32,
+}
+
+fn is_retryable(status: reqwest::StatusCode) -> bool {
+    status.is_server_error()
+        || status == reqwest::StatusCode::TOO_MANY_REQUESTS
+        || status == reqwest::StatusCode::REQUEST_TIMEOUT
+}
+
+async fn upload(args: &UploadArgs) -> Result<(), Failure> {
+    let bytes = tokio::fs::read(&args.file)
+        .await
+        .map_err(|e| Failure::io(&args.file, &e, false))?;
+    let digest = Sha256::digest(&bytes);
+    let key = format!(
+        "sha256-{}",
+        digest
+            .iter()
+            .map(|b| format!("{b:02x}"))
+            .collect::<String>()
+    );
+    let content_digest = format!(
+        "sha-256=:{}:",
+        base64::engine::general_purpose::STANDARD.encode(digest)
+    );
+    let client = reqwest::Client::builder()
+        .connect_timeout(Duration::from_secs(10))
+        .build()
+        .map_err(|e| Failure::internal(&e.into(), false))?;
+    let base = args.server.trim_end_matches('/');
+    let bytes = axum::body::Bytes::from(bytes);
+    let mut delay = Duration::from_secs(1);
+    let mut last_error = String::new();
+    let mut response: Option<UploadResponse> = None;
+    for attempt in 1..=args.attempts.max(1) {
+        let sent = client
+            .post(format!("{base}/api/v1/scans"))
+            .bearer_auth(&args.token)
+            .header("Content-Type", "application/x-mcap")
+            .header("Idempotency-Key", &key)
+            .header("Content-Digest", &content_digest)
+            .body(bytes.clone())
+            .send()
+            .await;
+        match sent {
+            Ok(r) if r.status().is_success() => {
+                response = Some(
+                    r.json()
+                        .await
+                        .map_err(|e| Failure::internal(&e.into(), false))?,
+                );
+                break;
+            }
+            Ok(r) if is_retryable(r.status()) => {
+                if let Some(secs) = r
+                    .headers()
+                    .get("retry-after")
+                    .and_then(|v| v.to_str().ok()?.parse::<u64>().ok())
+                {
+                    delay = delay.max(Duration::from_secs(secs));
+                }
+                last_error = format!("{}: {}", r.status(), r.text().await.unwrap_or_default());
+            }
+            Ok(r) => {
+                let status = r.status();
+                let body: serde_json::Value = r.json().await.unwrap_or_default();
+                let message = body["error"]["message"]
+                    .as_str()
+                    .unwrap_or("no message")
+                    .to_owned();
+                let code = body["error"]["code"]
+                    .as_str()
+                    .unwrap_or("refused")
+                    .to_owned();
+                return Err(Failure::refused(format!(
+                    "the server refused the scan ({status}, {code}): {message}"
+                )));
+            }
+            Err(e) => last_error = e.to_string(),
+        }
+        if attempt < args.attempts {
+            eprintln!(
+                "upload attempt {attempt} failed ({last_error}); retrying in {} s",
+                delay.as_secs()
+            );
+            tokio::time::sleep(delay).await;
+            delay = (delay * 2).min(Duration::from_secs(60));
+        }
+    }
+    let response = response.ok_or_else(|| {
+        Failure::refused(format!(
+            "upload failed after {} attempts: {last_error}",
+            args.attempts
+        ))
+    })?;
+    println!("{}", serde_json::to_string(&response).unwrap_or_default());
+    let Some(wait) = args.wait else { return Ok(()) };
+    let deadline = Instant::now() + Duration::from_secs_f64(wait.max(0.0));
+    let mut results = Vec::new();
+    for job in &response.jobs {
+        loop {
+            let remaining = deadline.saturating_duration_since(Instant::now());
+            let poll = remaining.as_secs_f64().min(60.0);
+            let r = client
+                .get(format!(
+                    "{base}/api/v1/jobs/{}/result?wait={poll:.1}",
+                    job.job_id
+                ))
+                .bearer_auth(&args.token)
+                .send()
+                .await;
+            match r {
+                Ok(r) if r.status() == reqwest::StatusCode::OK => {
+                    let result: serde_json::Value = r
+                        .json()
+                        .await
+                        .map_err(|e| Failure::internal(&e.into(), false))?;
+                    results.push(serde_json::json!({"job_id": job.job_id, "camera": job.camera, "result": result}));
+                    break;
+                }
+                Ok(r) if r.status() == reqwest::StatusCode::ACCEPTED => {
+                    let body: serde_json::Value = r.json().await.unwrap_or_default();
+                    if body["status"] == "failed" {
+                        return Err(Failure::refused(format!(
+                            "job {} failed: {}",
+                            job.job_id, body["error"]
+                        )));
+                    }
+                }
+                Ok(r) if !is_retryable(r.status()) => {
+                    return Err(Failure::refused(format!(
+                        "polling job {} gave {}",
+                        job.job_id,
+                        r.status()
+                    )));
+                }
+                Ok(_) | Err(_) => tokio::time::sleep(Duration::from_secs(1)).await,
+            }
+            if Instant::now() >= deadline {
+                return Err(Failure::timeout(format!(
+                    "no result for job {} within {wait} s",
+                    job.job_id
+                )));
+            }
+        }
+    }
+    println!(
+        "{}",
+        serde_json::to_string_pretty(&results).unwrap_or_default()
+    );
+    Ok(())
+}
+
+pub(crate) fn run(args: &UploadArgs) -> Result<(), Failure> {
+    let runtime =
+        tokio::runtime::Runtime::new().map_err(|e| Failure::internal(&e.into(), false))?;
+    runtime.block_on(upload(args))
+}

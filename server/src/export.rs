@@ -1,0 +1,247 @@
+//! A delivered extrinsic in the forms vehicle stacks read: JSON, ROS `tf_static` YAML, a URDF
+//! joint, OpenCV YAML and KITTI calib text, each naming the scan's own frames.
+
+use std::fmt::Write as _;
+
+use xrcal_shared::camera::CameraModel;
+use xrcal_shared::pose::RigidTransform;
+use xrcal_shared::protocol::Uncertainty;
+
+/// The export formats of `xrcal export`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum ExportFormat {
+    /// `{"camera_from_lidar": [[4×4]], …}`.
+    Json,
+    /// A `geometry_msgs/TransformStamped` for `/tf_static` (parent: lidar, child: camera).
+    TfStatic,
+    /// A fixed URDF joint from the lidar link to the camera link.
+    Urdf,
+    /// OpenCV `FileStorage` YAML with the extrinsic and the intrinsics.
+    OpencvYaml,
+    /// KITTI `calib.txt` lines (`P2`, `R0_rect`, `Tr_velo_to_cam`).
+    Kitti,
+}
+
+/// Everything an export needs.
+#[derive(Debug, Clone)]
+pub struct Extrinsic<'a> {
+    /// The job.
+    pub job_id: &'a str,
+    /// The lidar's frame id.
+    pub lidar_frame: &'a str,
+    /// The camera's (optical) frame id.
+    pub camera_frame: &'a str,
+    /// Maps lidar points into the camera optical frame.
+    pub camera_from_lidar: RigidTransform,
+    /// Uncertainty, when known.
+    pub uncertainty: Option<Uncertainty>,
+    /// The camera's intrinsics.
+    pub camera: &'a CameraModel,
+    /// When it was delivered.
+    pub delivered_at: &'a str,
+}
+
+/// Roll, pitch, yaw (fixed axes x, y, z: `R = Rz(yaw)·Ry(pitch)·Rx(roll)`), as URDF and ROS use.
+pub fn roll_pitch_yaw_rad(transform: &RigidTransform) -> [f64; 3] {
+    let m = transform.to_row_major();
+    let pitch = (-m[2][0]).clamp(-1.0, 1.0).asin();
+    let roll = m[2][1].atan2(m[2][2]);
+    let yaw = m[1][0].atan2(m[0][0]);
+    [roll, pitch, yaw]
+}
+
+fn matrix_rows(m: &[[f64; 4]; 4], rows: usize) -> Vec<f64> {
+    m.iter()
+        .take(rows)
+        .flat_map(|r| r.iter().copied())
+        .collect()
+}
+
+fn join(values: &[f64]) -> String {
+    values
+        .iter()
+        .map(|v| format!("{v:.12e}"))
+        .collect::<Vec<_>>()
+        .join(" ")
+}
+
+/// Renders the extrinsic in `format`.
+pub fn render(format: ExportFormat, e: &Extrinsic<'_>) -> String {
+    let m = e.camera_from_lidar.to_row_major();
+    // The TF/URDF convention: the child's pose in the parent, here the camera in the lidar frame.
+    let lidar_from_camera = e.camera_from_lidar.inverse();
+    let t = lidar_from_camera.translation_m;
+    let q = lidar_from_camera.rotation;
+    let mut out = String::new();
+    match format {
+        ExportFormat::Json => {
+            let value = serde_json::json!({
+                "job_id": e.job_id,
+                "camera_from_lidar": m,
+                "direction": "camera_from_lidar maps points in the lidar frame into the camera optical frame (x right, y down, z forward)",
+                "lidar_frame": e.lidar_frame,
+                "camera_frame": e.camera_frame,
+                "uncertainty": e.uncertainty,
+                "delivered_at": e.delivered_at,
+            });
+            out = serde_json::to_string_pretty(&value).unwrap_or_default();
+            out.push('\n');
+        }
+        ExportFormat::TfStatic => {
+            let _ = write!(
+                out,
+                "# xrcal job {job}: the camera's pose in the lidar frame (lidar_from_camera = camera_from_lidar⁻¹)\n\
+                 transforms:\n\
+                 - header:\n    frame_id: {parent}\n  child_frame_id: {child}\n  transform:\n    translation:\n      x: {tx:.9}\n      y: {ty:.9}\n      z: {tz:.9}\n    rotation:\n      x: {qx:.12}\n      y: {qy:.12}\n      z: {qz:.12}\n      w: {qw:.12}\n",
+                job = e.job_id,
+                parent = e.lidar_frame,
+                child = e.camera_frame,
+                tx = t.x,
+                ty = t.y,
+                tz = t.z,
+                qx = q.x,
+                qy = q.y,
+                qz = q.z,
+                qw = q.w,
+            );
+        }
+        ExportFormat::Urdf => {
+            let [roll, pitch, yaw] = roll_pitch_yaw_rad(&lidar_from_camera);
+            let _ = write!(
+                out,
+                "<!-- xrcal job {job}: camera pose in the lidar frame -->\n\
+                 <joint name=\"{parent}_to_{child}\" type=\"fixed\">\n  <parent link=\"{parent}\"/>\n  <child link=\"{child}\"/>\n  <origin xyz=\"{:.9} {:.9} {:.9}\" rpy=\"{roll:.12} {pitch:.12} {yaw:.12}\"/>\n</joint>\n",
+                t.x,
+                t.y,
+                t.z,
+                job = e.job_id,
+                parent = e.lidar_frame,
+                child = e.camera_frame,
+            );
+        }
+        ExportFormat::OpencvYaml => {
+            let c = e.camera;
+            let d = e.camera.distortion.coefficients();
+            let _ = write!(
+                out,
+                "%YAML:1.0\n---\n# xrcal job {job}: camera_from_lidar maps {lidar} points into {camera}\n\
+                 camera_from_lidar: !!opencv-matrix\n   rows: 4\n   cols: 4\n   dt: d\n   data: [ {ext} ]\n\
+                 camera_matrix: !!opencv-matrix\n   rows: 3\n   cols: 3\n   dt: d\n   data: [ {fx:.9}, 0., {cx:.9}, 0., {fy:.9}, {cy:.9}, 0., 0., 1. ]\n\
+                 distortion_model: \"{model}\"\n\
+                 distortion_coefficients: !!opencv-matrix\n   rows: 1\n   cols: {nd}\n   dt: d\n   data: [ {dist} ]\n\
+                 image_width: {w}\nimage_height: {h}\n",
+                job = e.job_id,
+                lidar = e.lidar_frame,
+                camera = e.camera_frame,
+                ext = matrix_rows(&m, 4)
+                    .iter()
+                    .map(|v| format!("{v:.12e}"))
+                    .collect::<Vec<_>>()
+                    .join(", "),
+                fx = c.fx,
+                fy = c.fy,
+                cx = c.cx,
+                cy = c.cy,
+                model = e.camera.distortion.ros_model_name(),
+                nd = d.len().max(1),
+                dist = if d.is_empty() {
+                    "0.".to_owned()
+                } else {
+                    d.iter()
+                        .map(|v| format!("{v:.12e}"))
+                        .collect::<Vec<_>>()
+                        .join(", ")
+                },
+                w = c.width,
+                h = c.height,
+            );
+        }
+        ExportFormat::Kitti => {
+            let c = e.camera;
+            let p2 = [
+                c.fx, 0.0, c.cx, 0.0, 0.0, c.fy, c.cy, 0.0, 0.0, 0.0, 1.0, 0.0,
+            ];
+            let _ = write!(
+                out,
+                "P2: {}\nR0_rect: {}\nTr_velo_to_cam: {}\n",
+                join(&p2),
+                join(&[1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0]),
+                join(&matrix_rows(&m, 3)),
+            );
+        }
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use glam::DVec3;
+
+    fn sample() -> (RigidTransform, CameraModel) {
+        let pose = RigidTransform::from_rotation_vector(
+            DVec3::new(1.2, -1.1, 1.3),
+            DVec3::new(0.05, -0.08, -0.27),
+        );
+        (
+            pose,
+            CameraModel::pinhole(1242, 375, 721.5, 721.5, 609.5, 172.8),
+        )
+    }
+
+    fn extrinsic<'a>(pose: RigidTransform, camera: &'a CameraModel) -> Extrinsic<'a> {
+        Extrinsic {
+            job_id: "job_1",
+            lidar_frame: "velo_link",
+            camera_frame: "cam2_optical",
+            camera_from_lidar: pose,
+            uncertainty: None,
+            camera,
+            delivered_at: "2026-12-14T12:00:00Z",
+        }
+    }
+
+    #[test]
+    fn urdf_rpy_rebuilds_the_rotation() {
+        let (pose, _) = sample();
+        let [roll, pitch, yaw] = roll_pitch_yaw_rad(&pose);
+        let rebuilt = glam::DQuat::from_rotation_z(yaw)
+            * glam::DQuat::from_rotation_y(pitch)
+            * glam::DQuat::from_rotation_x(roll);
+        assert!(rebuilt.angle_between(pose.rotation) < 1e-12);
+    }
+
+    #[test]
+    fn tf_static_is_the_inverse_and_kitti_the_forward_transform() {
+        let (pose, camera) = sample();
+        let e = extrinsic(pose, &camera);
+        let tf = render(ExportFormat::TfStatic, &e);
+        assert!(tf.contains("frame_id: velo_link") && tf.contains("child_frame_id: cam2_optical"));
+        let t = pose.inverse().translation_m;
+        assert!(tf.contains(&format!("x: {:.9}", t.x)), "{tf}");
+        let kitti = render(ExportFormat::Kitti, &e);
+        let tr: Vec<f64> = kitti
+            .lines()
+            .find_map(|l| l.strip_prefix("Tr_velo_to_cam: "))
+            .unwrap()
+            .split_whitespace()
+            .map(|v| v.parse().unwrap())
+            .collect();
+        let m = pose.to_row_major();
+        assert_eq!(tr.len(), 12);
+        assert!((tr[3] - m[0][3]).abs() < 1e-12 && (tr[4] - m[1][0]).abs() < 1e-12);
+        let json: serde_json::Value =
+            serde_json::from_str(&render(ExportFormat::Json, &e)).unwrap();
+        assert_eq!(json["lidar_frame"], "velo_link");
+        let back: [[f64; 4]; 4] =
+            serde_json::from_value(json["camera_from_lidar"].clone()).unwrap();
+        assert_eq!(back, m);
+        let cv = render(ExportFormat::OpencvYaml, &e);
+        assert!(cv.starts_with("%YAML:1.0") && cv.contains("image_width: 1242"));
+        let urdf = render(ExportFormat::Urdf, &e);
+        assert!(
+            urdf.contains("<parent link=\"velo_link\"/>")
+                && urdf.contains("<child link=\"cam2_optical\"/>")
+        );
+    }
+}

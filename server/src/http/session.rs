@@ -1,0 +1,250 @@
+//! `GET /jobs/{id}/session`: the WebSocket edit stream. Each edit is written durably before its
+//! `ack`; on connect the current state is sent, so a client that reconnects resends only edits
+//! after `last_seq`.
+
+use std::time::Instant;
+
+use axum::extract::State;
+use axum::extract::ws::{
+    Message, WebSocket, WebSocketUpgrade, rejection::WebSocketUpgradeRejection,
+};
+use axum::http::StatusCode;
+use axum::response::Response;
+use futures::{Sink, SinkExt, Stream, StreamExt};
+use xrcal_shared::pose::PoseMatrix;
+use xrcal_shared::protocol::{ClientFrame, Edit, ErrorBody, ServerFrame, SessionModel};
+
+use super::error::{ApiResult, AppError};
+use super::extract::ApiPath;
+use super::jobs::job_for_role;
+use super::{AppState, millis, now_ms};
+use crate::auth::Principal;
+use crate::storage::{AppendEdit, JobRecord, Role};
+
+/// The subprotocol the browser client offers next to its `bearer.<token>`.
+pub const SUBPROTOCOL: &str = "xrcal";
+
+/// Largest frame accepted from a client.
+const MAX_FRAME_BYTES: usize = 64 << 10;
+
+/// Checks that `principal` holds the job's live claim.
+pub(crate) fn check_holder(job: &JobRecord, principal: &Principal, now: i64) -> ApiResult<()> {
+    let holds = job.claimed_by.as_deref() == Some(principal.token_id.as_str())
+        && job.claim_expires_at_ms.is_some_and(|t| t > now);
+    if holds {
+        Ok(())
+    } else {
+        Err(AppError::conflict(
+            "not_holder",
+            "claim the job first (POST /api/v1/jobs/{id}/claim); your claim may have expired",
+        ))
+    }
+}
+
+/// Rebuilds a session's state from its durable edit log.
+pub(crate) async fn load_model(state: &AppState, job: &JobRecord) -> anyhow::Result<SessionModel> {
+    let initial: PoseMatrix = serde_json::from_str(&job.initial_pose_json)?;
+    let mut model = SessionModel::new(initial);
+    for (seq, edit_json) in state.store.load_session(&job.job_id).await?.edits {
+        let edit: Edit = serde_json::from_str(&edit_json)?;
+        // The log holds only edits that were valid when written, so this cannot fail.
+        model
+            .apply(seq, &edit)
+            .map_err(|e| anyhow::anyhow!("replaying edit {seq}: {e}"))?;
+    }
+    Ok(model)
+}
+
+/// Opens the edit stream of a claimed job.
+#[utoipa::path(get, path = "/jobs/{id}/session", tag = "calibration", params(("id" = String, Path)),
+    responses(
+        (status = 101, description = "WebSocket: client {\"seq\",\"edit\"}; server {\"state\"}, {\"ack\"}, {\"proposal\"}, {\"error\"}"),
+        (status = 409, description = "not the claim holder"),
+    ))]
+pub async fn session(
+    State(state): State<AppState>,
+    principal: Principal,
+    ApiPath(job_id): ApiPath<String>,
+    upgrade: Result<WebSocketUpgrade, WebSocketUpgradeRejection>,
+) -> ApiResult<Response> {
+    let job = job_for_role(
+        &state,
+        &principal,
+        &job_id,
+        &[Role::Staff, Role::Admin],
+        "open calibration sessions",
+    )
+    .await?;
+    let upgrade = upgrade.map_err(|e| {
+        AppError::new(
+            StatusCode::UPGRADE_REQUIRED,
+            "websocket_required",
+            e.body_text(),
+        )
+    })?;
+    check_holder(&job, &principal, now_ms())?;
+    let model = load_model(&state, &job).await?;
+    Ok(upgrade
+        .protocols([SUBPROTOCOL])
+        .max_message_size(MAX_FRAME_BYTES)
+        .on_upgrade(move |socket: WebSocket| async move {
+            if let Err(e) = run_session(socket, state, principal, job_id, model).await {
+                tracing::warn!(error = format!("{e:#}"), "session ended with an error");
+            }
+        }))
+}
+
+fn text(frame: &ServerFrame) -> anyhow::Result<Message> {
+    Ok(Message::Text(serde_json::to_string(frame)?.into()))
+}
+
+fn error_frame(code: &str, message: impl Into<String>) -> ServerFrame {
+    ServerFrame::Error(ErrorBody {
+        code: code.to_owned(),
+        message: message.into(),
+    })
+}
+
+/// The session loop, generic over the socket so tests can drive it with channels.
+pub(crate) async fn run_session<S>(
+    mut socket: S,
+    state: AppState,
+    principal: Principal,
+    job_id: String,
+    mut model: SessionModel,
+) -> anyhow::Result<()>
+where
+    S: Stream<Item = Result<Message, axum::Error>> + Sink<Message, Error = axum::Error> + Unpin,
+{
+    socket
+        .send(text(&ServerFrame::State(model.snapshot()))?)
+        .await?;
+    let lease_ms = millis(state.config.session.claim_lease);
+    let mut last_renewal = Instant::now();
+    while let Some(message) = socket.next().await {
+        let body = match message? {
+            Message::Text(body) => body,
+            Message::Close(_) => break,
+            Message::Ping(_) | Message::Pong(_) => continue,
+            Message::Binary(_) => {
+                socket
+                    .send(text(&error_frame(
+                        "bad_frame",
+                        "send edits as JSON text frames",
+                    ))?)
+                    .await?;
+                continue;
+            }
+        };
+        let frame: ClientFrame = match serde_json::from_str(body.as_str()) {
+            Ok(frame) => frame,
+            Err(e) => {
+                socket
+                    .send(text(&error_frame(
+                        "bad_frame",
+                        format!("not an edit frame {{\"seq\", \"edit\"}}: {e}"),
+                    ))?)
+                    .await?;
+                continue;
+            }
+        };
+        let expected = model.last_seq() + 1;
+        if frame.seq < expected {
+            // A resend after a reconnect: it is durable already.
+            socket.send(text(&ServerFrame::Ack(frame.seq))?).await?;
+            continue;
+        }
+        if frame.seq > expected {
+            socket
+                .send(text(&error_frame(
+                    "seq_gap",
+                    format!(
+                        "expected seq {expected}, got {}; resend from {expected}",
+                        frame.seq
+                    ),
+                ))?)
+                .await?;
+            socket
+                .send(text(&ServerFrame::State(model.snapshot()))?)
+                .await?;
+            continue;
+        }
+        if let Err(e) = model.check(&frame.edit) {
+            socket
+                .send(text(&error_frame(
+                    "bad_edit",
+                    format!("edit {} refused: {e}; it used no seq", frame.seq),
+                ))?)
+                .await?;
+            socket
+                .send(text(&ServerFrame::State(model.snapshot()))?)
+                .await?;
+            continue;
+        }
+        let mut next = model.clone();
+        next.apply(frame.seq, &frame.edit)?;
+        let edit_json = serde_json::to_string(&frame.edit)?;
+        let snapshot_json = serde_json::to_string(&next.snapshot())?;
+        match state
+            .store
+            .append_edit(
+                &job_id,
+                &principal.token_id,
+                frame.seq,
+                &edit_json,
+                &snapshot_json,
+                now_ms(),
+            )
+            .await?
+        {
+            AppendEdit::Appended => model = next,
+            AppendEdit::Duplicate => {}
+            AppendEdit::Gap { expected } => {
+                // Another connection of the same holder wrote meanwhile: resynchronise.
+                let job = state
+                    .store
+                    .get_job(&job_id)
+                    .await?
+                    .ok_or_else(|| anyhow::anyhow!("job vanished"))?;
+                model = load_model(&state, &job).await?;
+                socket
+                    .send(text(&error_frame(
+                        "seq_gap",
+                        format!("expected seq {expected}"),
+                    ))?)
+                    .await?;
+                socket
+                    .send(text(&ServerFrame::State(model.snapshot()))?)
+                    .await?;
+                continue;
+            }
+            AppendEdit::NotHolder => {
+                socket
+                    .send(text(&error_frame(
+                        "not_holder",
+                        "the claim was lost; claim the job again",
+                    ))?)
+                    .await?;
+                break;
+            }
+        }
+        socket.send(text(&ServerFrame::Ack(frame.seq))?).await?;
+        if last_renewal.elapsed().as_millis() as i64 > lease_ms / 4 {
+            if !state
+                .store
+                .renew_claim(&job_id, &principal.token_id, now_ms(), lease_ms)
+                .await?
+            {
+                socket
+                    .send(text(&error_frame(
+                        "not_holder",
+                        "the claim was lost; claim the job again",
+                    ))?)
+                    .await?;
+                break;
+            }
+            last_renewal = Instant::now();
+        }
+    }
+    Ok(())
+}

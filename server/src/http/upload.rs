@@ -1,0 +1,378 @@
+//! `POST /api/v1/scans`: stream to a staging file (size cap, SHA-256), decode and validate,
+//! then commit the blob and the rows atomically. Nothing is stored for a failed upload.
+
+use std::path::{Path, PathBuf};
+
+use axum::body::Body;
+use axum::extract::State;
+use axum::http::{HeaderMap, StatusCode, header};
+use axum::response::{IntoResponse, Response};
+use base64::Engine as _;
+use futures::StreamExt;
+use sha2::{Digest, Sha256};
+use tokio::io::AsyncWriteExt;
+use xrcal_shared::protocol::UploadResponse;
+use xrcal_shared::scan::{Scan, ScanLimits};
+
+use super::error::{ApiResult, AppError};
+use super::extract::require_role;
+use super::{AppState, now_ms};
+use crate::auth::{Principal, random_text};
+use crate::ingest::{IngestError, decode_mcap};
+use crate::storage::{InsertScan, NewJob, NewScan, Role};
+
+/// A scan streamed to a staging file, not yet committed.
+#[derive(Debug)]
+pub struct StagedScan {
+    /// The staging file; deleted or moved by [`commit_scan`].
+    pub path: PathBuf,
+    /// Its size.
+    pub size_bytes: u64,
+    /// Its SHA-256, hex.
+    pub sha256_hex: String,
+}
+
+/// Why an upload was refused.
+#[derive(Debug)]
+pub enum CommitError {
+    /// The scan is unusable (4xx).
+    Invalid(IngestError),
+    /// The server failed (5xx).
+    Internal(anyhow::Error),
+}
+
+impl From<CommitError> for AppError {
+    fn from(e: CommitError) -> Self {
+        match e {
+            CommitError::Invalid(e) => {
+                AppError::new(StatusCode::UNPROCESSABLE_ENTITY, e.code(), e.to_string())
+            }
+            CommitError::Internal(e) => AppError::internal(&e),
+        }
+    }
+}
+
+fn remove_quietly(path: &Path) {
+    if let Err(e) = std::fs::remove_file(path)
+        && e.kind() != std::io::ErrorKind::NotFound
+    {
+        tracing::warn!(path = %path.display(), error = %e, "could not remove a staging file");
+    }
+}
+
+fn jobs_for(scan: &Scan) -> Result<Vec<NewJob>, anyhow::Error> {
+    scan.cameras
+        .iter()
+        .map(|camera| {
+            Ok(NewJob {
+                job_id: format!("job_{}", random_text(20)?),
+                camera: camera.name.clone(),
+                camera_model_json: serde_json::to_string(&camera.model)?,
+                initial_pose_json: serde_json::to_string(&camera.camera_from_lidar_guess)?,
+                frames_json: serde_json::json!({
+                    "lidar_frame": scan.lidar.frame_id,
+                    "camera_frame": camera.name,
+                    "lidar_topic": scan.lidar_topic,
+                    "image_topic": camera.image_topic,
+                })
+                .to_string(),
+            })
+        })
+        .collect()
+}
+
+/// Decodes a staged scan and, when valid, stores it with one job per camera. With an
+/// idempotency key seen before, returns the first answer and stores nothing new.
+/// Returns the answer and whether it created the scan.
+pub async fn commit_scan(
+    state: &AppState,
+    vehicle_id: &str,
+    idempotency_key: Option<&str>,
+    staged: StagedScan,
+) -> Result<(UploadResponse, bool), CommitError> {
+    let limits = ScanLimits {
+        max_file_bytes: state.config.upload.max_bytes,
+        ..ScanLimits::default()
+    };
+    let path = staged.path.clone();
+    let decoded =
+        tokio::task::spawn_blocking(move || -> anyhow::Result<Result<Scan, IngestError>> {
+            let bytes = std::fs::read(&path)?;
+            Ok(decode_mcap(&bytes, &limits))
+        })
+        .await
+        .map_err(|e| CommitError::Internal(e.into()))
+        .and_then(|r| r.map_err(CommitError::Internal));
+    let scan = match decoded {
+        Ok(Ok(scan)) => scan,
+        Ok(Err(invalid)) => {
+            remove_quietly(&staged.path);
+            return Err(CommitError::Invalid(invalid));
+        }
+        Err(e) => {
+            remove_quietly(&staged.path);
+            return Err(e);
+        }
+    };
+    let result = async {
+        let scan_id = format!("scan_{}", random_text(20)?);
+        let blob_key = format!("scans/{scan_id}.mcap");
+        let new_scan = NewScan {
+            scan_id,
+            vehicle_id: vehicle_id.to_owned(),
+            idempotency_key: idempotency_key.map(str::to_owned),
+            blob_key: blob_key.clone(),
+            size_bytes: i64::try_from(staged.size_bytes)?,
+            sha256_hex: staged.sha256_hex.clone(),
+            lidar_frame: scan.lidar.frame_id.clone(),
+            points: i64::try_from(scan.lidar.len())?,
+            created_at_ms: now_ms(),
+            jobs: jobs_for(&scan)?,
+        };
+        // The blob first: a crash after it leaves an orphan file, never a row without its blob.
+        state.blobs.put_file(&blob_key, &staged.path).await?;
+        match state.store.insert_scan(&new_scan).await {
+            Ok(InsertScan::Created(response)) => {
+                state.metrics.record_upload(staged.size_bytes);
+                state.notifier.work_added();
+                Ok((response, true))
+            }
+            Ok(InsertScan::Existing { response, .. }) => {
+                state.blobs.delete(&blob_key).await?;
+                Ok((response, false))
+            }
+            Err(e) => {
+                if let Err(cleanup) = state.blobs.delete(&blob_key).await {
+                    tracing::warn!(
+                        error = format!("{cleanup:#}"),
+                        "could not remove the blob of a failed upload"
+                    );
+                }
+                Err(e)
+            }
+        }
+    }
+    .await;
+    remove_quietly(&staged.path);
+    result.map_err(CommitError::Internal)
+}
+
+/// Parses `Content-Digest: sha-256=:BASE64:` (RFC 9530); other algorithms are ignored.
+fn expected_sha256(headers: &HeaderMap) -> Result<Option<Vec<u8>>, AppError> {
+    let Some(value) = headers.get("content-digest") else {
+        return Ok(None);
+    };
+    let text = value
+        .to_str()
+        .map_err(|_| AppError::bad_request("bad_digest", "Content-Digest is not ASCII"))?;
+    for entry in text.split(',') {
+        let Some((algorithm, encoded)) = entry.trim().split_once('=') else {
+            continue;
+        };
+        if !algorithm.trim().eq_ignore_ascii_case("sha-256") {
+            continue;
+        }
+        let encoded = encoded.trim().trim_matches(':');
+        let digest = base64::engine::general_purpose::STANDARD
+            .decode(encoded)
+            .map_err(|_| {
+                AppError::bad_request(
+                    "bad_digest",
+                    "Content-Digest sha-256 must be base64 between colons: sha-256=:…:",
+                )
+            })?;
+        if digest.len() != 32 {
+            return Err(AppError::bad_request(
+                "bad_digest",
+                "a SHA-256 digest has 32 bytes",
+            ));
+        }
+        return Ok(Some(digest));
+    }
+    Ok(None)
+}
+
+/// Streams a request body to a staging file, hashing it and enforcing the size cap.
+async fn stage_body(state: &AppState, body: Body) -> ApiResult<StagedScan> {
+    let limit = state.config.upload.max_bytes;
+    let path = state
+        .blobs
+        .staging_dir()
+        .join(format!("upload-{}", random_text(20)?));
+    let mut file = tokio::fs::File::create(&path)
+        .await
+        .map_err(|e| AppError::internal(&e.into()))?;
+    let mut hasher = Sha256::new();
+    let mut size_bytes = 0u64;
+    let mut stream = body.into_data_stream();
+    let outcome: ApiResult<()> = async {
+        while let Some(chunk) = stream.next().await {
+            let chunk = chunk.map_err(|e| {
+                AppError::bad_request(
+                    "upload_interrupted",
+                    format!(
+                        "the upload was cut off ({e}); send it again with the same Idempotency-Key"
+                    ),
+                )
+            })?;
+            size_bytes += chunk.len() as u64;
+            if size_bytes > limit {
+                return Err(AppError::new(
+                    StatusCode::PAYLOAD_TOO_LARGE,
+                    "scan_too_large",
+                    format!("the scan exceeds the {limit}-byte limit; send one static scan"),
+                ));
+            }
+            hasher.update(&chunk);
+            file.write_all(&chunk)
+                .await
+                .map_err(|e| AppError::internal(&e.into()))?;
+        }
+        file.flush()
+            .await
+            .map_err(|e| AppError::internal(&e.into()))?;
+        Ok(())
+    }
+    .await;
+    drop(file);
+    if let Err(e) = outcome {
+        remove_quietly(&path);
+        return Err(e);
+    }
+    let sha256_hex = hasher
+        .finalize()
+        .iter()
+        .map(|b| format!("{b:02x}"))
+        .collect();
+    Ok(StagedScan {
+        path,
+        size_bytes,
+        sha256_hex,
+    })
+}
+
+fn hex_to_bytes(hex: &str) -> Vec<u8> {
+    (0..hex.len() / 2)
+        .filter_map(|i| u8::from_str_radix(&hex[2 * i..2 * i + 2], 16).ok())
+        .collect()
+}
+
+/// Uploads a scan.
+#[utoipa::path(
+    post,
+    path = "/scans",
+    tag = "vehicle",
+    request_body(content_type = "application/octet-stream", description = "the MCAP file"),
+    params(
+        ("Idempotency-Key" = Option<String>, Header, description = "repeat it on retries: the same key returns the first answer"),
+        ("Content-Digest" = Option<String>, Header, description = "sha-256=:BASE64: of the body; a mismatch is refused"),
+    ),
+    responses(
+        (status = 201, description = "stored; one job per camera: {\"scan_id\", \"jobs\": [{\"job_id\", \"camera\", \"status\"}]}"),
+        (status = 400, description = "bad Content-Digest or a digest mismatch"),
+        (status = 401, description = "no or unknown token"),
+        (status = 403, description = "not a vehicle token"),
+        (status = 413, description = "over the size limit"),
+        (status = 415, description = "not application/octet-stream or application/x-mcap"),
+        (status = 422, description = "not a usable scan; the code says why (not_mcap, scan_truncated, no_point_cloud, no_camera_info, …)"),
+        (status = 429, description = "rate limited"),
+    )
+)]
+pub async fn post_scan(
+    State(state): State<AppState>,
+    principal: Principal,
+    headers: HeaderMap,
+    body: Body,
+) -> ApiResult<Response> {
+    require_role(
+        &principal,
+        &[Role::Vehicle],
+        "upload scans (use a vehicle token)",
+    )?;
+    let vehicle_id = principal
+        .vehicle_id
+        .clone()
+        .ok_or_else(|| AppError::forbidden("upload without a vehicle id"))?;
+    let content_type = headers
+        .get(header::CONTENT_TYPE)
+        .and_then(|v| v.to_str().ok())
+        .unwrap_or("");
+    let media_type = content_type.split(';').next().unwrap_or("").trim();
+    if !matches!(
+        media_type,
+        "application/octet-stream" | "application/x-mcap"
+    ) {
+        return Err(AppError::new(
+            StatusCode::UNSUPPORTED_MEDIA_TYPE,
+            "unsupported_media_type",
+            format!(
+                "send the MCAP bytes as application/octet-stream or application/x-mcap, not '{content_type}'"
+            ),
+        ));
+    }
+    let idempotency_key = match headers.get("idempotency-key") {
+        None => None,
+        Some(v) => {
+            let key = v
+                .to_str()
+                .ok()
+                .map(str::trim)
+                .filter(|k| !k.is_empty() && k.len() <= 200)
+                .ok_or_else(|| {
+                    AppError::bad_request(
+                        "bad_idempotency_key",
+                        "Idempotency-Key must be 1–200 visible ASCII characters",
+                    )
+                })?;
+            Some(key.to_owned())
+        }
+    };
+    if let Some(key) = &idempotency_key
+        && let Some(previous) = state.store.find_upload(&vehicle_id, key).await?
+    {
+        return Ok(created(&previous, true));
+    }
+    if let Some(length) = headers
+        .get(header::CONTENT_LENGTH)
+        .and_then(|v| v.to_str().ok()?.parse::<u64>().ok())
+        && length > state.config.upload.max_bytes
+    {
+        return Err(AppError::new(
+            StatusCode::PAYLOAD_TOO_LARGE,
+            "scan_too_large",
+            format!(
+                "the scan has {length} bytes; the limit is {}",
+                state.config.upload.max_bytes
+            ),
+        ));
+    }
+    state
+        .upload_limiter
+        .try_take(&principal.token_id)
+        .map_err(AppError::rate_limited)?;
+    let expected = expected_sha256(&headers)?;
+    let staged = stage_body(&state, body).await?;
+    if let Some(expected) = expected
+        && hex_to_bytes(&staged.sha256_hex) != expected
+    {
+        remove_quietly(&staged.path);
+        return Err(AppError::bad_request(
+            "digest_mismatch",
+            "the body's SHA-256 does not match Content-Digest; the upload was damaged, send it again",
+        ));
+    }
+    let (response, was_created) =
+        commit_scan(&state, &vehicle_id, idempotency_key.as_deref(), staged).await?;
+    Ok(created(&response, !was_created))
+}
+
+fn created(response: &UploadResponse, is_replay: bool) -> Response {
+    let mut http = (StatusCode::CREATED, axum::Json(response)).into_response();
+    if is_replay {
+        http.headers_mut().insert(
+            "idempotent-replayed",
+            axum::http::HeaderValue::from_static("true"),
+        );
+    }
+    http
+}

@@ -1,0 +1,100 @@
+//! The meshing job: decode the stored scan, mesh the lidar sweep once for all its cameras, store
+//! the GLB and each camera's image, and mark the jobs ready.
+
+use xrcal_shared::mesh::{MeshingParams, build_mesh, write_glb};
+use xrcal_shared::protocol::{JobStatus, MeshCounts};
+use xrcal_shared::scan::ScanLimits;
+use xrcal_shared::scan::encode::encode_png;
+
+use super::{WorkError, notify_scan_jobs};
+use crate::http::assets::{image_key, mesh_key};
+use crate::http::{AppState, now_ms};
+use crate::ingest::decode_mcap;
+use crate::storage::WorkItem;
+
+/// Meshes the scan `item.subject`.
+pub async fn run(state: &AppState, item: &WorkItem) -> Result<(), WorkError> {
+    let scan_id = item.subject.clone();
+    let transient = WorkError::Transient;
+    state
+        .store
+        .set_scan_jobs_status(
+            &scan_id,
+            &[JobStatus::Received],
+            JobStatus::Meshing,
+            None,
+            now_ms(),
+        )
+        .await
+        .map_err(transient)?;
+    notify_scan_jobs(state, &scan_id).await;
+    let scan = state
+        .store
+        .get_scan(&scan_id)
+        .await
+        .map_err(transient)?
+        .ok_or_else(|| WorkError::Permanent(anyhow::anyhow!("scan {scan_id} has no row")))?;
+    let bytes = state
+        .blobs
+        .get(&scan.blob_key)
+        .await
+        .map_err(transient)?
+        .ok_or_else(|| {
+            WorkError::Permanent(anyhow::anyhow!(
+                "the blob {} of scan {scan_id} is missing",
+                scan.blob_key
+            ))
+        })?;
+    let delay = state.config.queue.fault_mesh_delay;
+    if !delay.is_zero() {
+        tokio::time::sleep(delay).await;
+    }
+    let computed = tokio::task::spawn_blocking(move || -> anyhow::Result<_> {
+        let decoded = decode_mcap(&bytes, &ScanLimits::default())?;
+        let mesh = build_mesh(&decoded.lidar, &MeshingParams::default())?;
+        let glb = write_glb(&mesh);
+        let images = decoded
+            .cameras
+            .iter()
+            .map(|c| Ok((c.name.clone(), encode_png(&c.image)?)))
+            .collect::<anyhow::Result<Vec<_>>>()?;
+        let counts = MeshCounts {
+            vertices: mesh.vertices_m.len() as u64,
+            triangles: mesh.triangles.len() as u64,
+        };
+        Ok((counts, glb, images))
+    })
+    .await
+    .map_err(|e| WorkError::Transient(e.into()))?;
+    let (counts, glb, images) = computed.map_err(WorkError::Permanent)?;
+    state
+        .blobs
+        .put_bytes(&mesh_key(&scan_id), glb)
+        .await
+        .map_err(transient)?;
+    let jobs = state
+        .store
+        .jobs_for_scan(&scan_id)
+        .await
+        .map_err(transient)?;
+    let mut image_keys = Vec::new();
+    for (camera, png) in images {
+        if let Some(job) = jobs.iter().find(|j| j.camera == camera) {
+            let key = image_key(&job.job_id);
+            state.blobs.put_bytes(&key, png).await.map_err(transient)?;
+            image_keys.push((job.job_id.clone(), key));
+        }
+    }
+    state
+        .store
+        .finish_meshing(&scan_id, counts, &image_keys, now_ms())
+        .await
+        .map_err(transient)?;
+    notify_scan_jobs(state, &scan_id).await;
+    tracing::info!(
+        vertices = counts.vertices,
+        triangles = counts.triangles,
+        "meshed"
+    );
+    Ok(())
+}

@@ -1,0 +1,182 @@
+//! Background work: workers claim items from the durable queue with a lease, keep it alive with
+//! a heartbeat, and retry failures with exponential backoff. A worker that dies loses its lease
+//! and another takes the item over.
+
+use std::time::Duration;
+
+use crate::http::{AppState, millis, now_ms};
+use crate::storage::{WorkFailure, WorkItem};
+
+pub mod mesh;
+
+/// The kinds of work.
+pub const KIND_MESH: &str = "mesh";
+
+/// Longest sleep between queue checks when nothing wakes the worker (a missed notification
+/// costs at most this).
+const POLL_FALLBACK: Duration = Duration::from_secs(5);
+
+/// Why a work item failed.
+#[derive(Debug)]
+pub enum WorkError {
+    /// Worth retrying (IO, a database blip).
+    Transient(anyhow::Error),
+    /// Will never succeed (the scan cannot be meshed).
+    Permanent(anyhow::Error),
+}
+
+/// Starts `state.config.queue.workers` worker tasks.
+pub fn spawn_workers(state: &AppState) {
+    for index in 0..state.config.queue.workers {
+        let state = state.clone();
+        let worker_id = format!("{}-{}-{index}", hostname(), std::process::id());
+        tokio::spawn(async move { run_worker(state, worker_id).await });
+    }
+}
+
+fn hostname() -> String {
+    std::fs::read_to_string("/etc/hostname")
+        .map(|h| h.trim().to_owned())
+        .unwrap_or_else(|_| "xrcal".to_owned())
+}
+
+async fn run_worker(state: AppState, worker_id: String) {
+    let lease_ms = millis(state.config.queue.lease);
+    let wake = state.notifier.work();
+    loop {
+        // Register interest before looking, so work queued in between still wakes us.
+        let notified = wake.notified();
+        tokio::pin!(notified);
+        notified.as_mut().enable();
+        match state.store.claim_work(&worker_id, now_ms(), lease_ms).await {
+            Ok(Some(item)) => {
+                run_item(&state, &worker_id, item).await;
+                continue;
+            }
+            Ok(None) => {}
+            Err(e) => tracing::warn!(error = format!("{e:#}"), "claiming work failed"),
+        }
+        let until_due = match state.store.next_work_due(now_ms()).await {
+            Ok(Some(due)) => Duration::from_millis(u64::try_from(due - now_ms()).unwrap_or(0)),
+            _ => POLL_FALLBACK,
+        };
+        let _woken_or_due = tokio::time::timeout(until_due.min(POLL_FALLBACK), notified).await;
+    }
+}
+
+async fn run_item(state: &AppState, worker_id: &str, item: WorkItem) {
+    let lease_ms = millis(state.config.queue.lease);
+    let heartbeat = {
+        let state = state.clone();
+        let worker_id = worker_id.to_owned();
+        let id = item.id;
+        tokio::spawn(async move {
+            let period = state.config.queue.lease / 3;
+            loop {
+                tokio::time::sleep(period).await;
+                match state
+                    .store
+                    .heartbeat_work(id, &worker_id, now_ms(), lease_ms)
+                    .await
+                {
+                    Ok(true) => {}
+                    Ok(false) => {
+                        tracing::warn!(work_id = id, "lost the lease on a work item");
+                        return;
+                    }
+                    Err(e) => tracing::warn!(error = format!("{e:#}"), "heartbeat failed"),
+                }
+            }
+        })
+    };
+    if item.is_exhausted() {
+        // Earlier attempts died without reporting (a killed process): do not run a poisonous
+        // scan again.
+        heartbeat.abort();
+        let message = format!(
+            "gave up after {} attempts that did not finish",
+            item.max_attempts
+        );
+        if let Ok(WorkFailure::GaveUp) = state
+            .store
+            .fail_work(item.id, worker_id, &message, None)
+            .await
+            && item.kind == KIND_MESH
+        {
+            if let Err(e) = state
+                .store
+                .fail_scan_jobs(&item.subject, &message, now_ms())
+                .await
+            {
+                tracing::warn!(error = format!("{e:#}"), "marking jobs failed failed");
+            }
+            notify_scan_jobs(state, &item.subject).await;
+        }
+        return;
+    }
+    let span = tracing::info_span!("work", id = item.id, kind = %item.kind, subject = %item.subject, attempt = item.attempts);
+    let _entered = span.enter();
+    let outcome = match item.kind.as_str() {
+        KIND_MESH => mesh::run(state, &item).await,
+        other => Err(WorkError::Permanent(anyhow::anyhow!(
+            "unknown work kind '{other}'"
+        ))),
+    };
+    heartbeat.abort();
+    match outcome {
+        Ok(()) => {
+            state.metrics.record_work(true);
+            if let Err(e) = state.store.complete_work(item.id, worker_id).await {
+                tracing::warn!(error = format!("{e:#}"), "completing work failed");
+            }
+            tracing::info!("work done");
+        }
+        Err(error) => {
+            state.metrics.record_work(false);
+            let (error, retry_at) = match error {
+                WorkError::Transient(e) => {
+                    let backoff = state
+                        .config
+                        .queue
+                        .retry_base
+                        .saturating_mul(1u32 << item.attempts.clamp(0, 16));
+                    (e, Some(now_ms() + millis(backoff)))
+                }
+                WorkError::Permanent(e) => (e, None),
+            };
+            let message = format!("{error:#}");
+            tracing::warn!(error = %message, "work failed");
+            match state
+                .store
+                .fail_work(item.id, worker_id, &message, retry_at)
+                .await
+            {
+                Ok(WorkFailure::GaveUp) => {
+                    if item.kind == KIND_MESH
+                        && let Err(e) = state
+                            .store
+                            .fail_scan_jobs(&item.subject, &message, now_ms())
+                            .await
+                    {
+                        tracing::warn!(error = format!("{e:#}"), "marking jobs failed failed");
+                    }
+                    notify_scan_jobs(state, &item.subject).await;
+                }
+                Ok(WorkFailure::Retrying) => {}
+                Ok(WorkFailure::LeaseLost) => tracing::warn!("another worker took the item over"),
+                Err(e) => {
+                    tracing::warn!(error = format!("{e:#}"), "recording a work failure failed");
+                }
+            }
+        }
+    }
+}
+
+/// Wakes long-polls on every job of a scan.
+pub(crate) async fn notify_scan_jobs(state: &AppState, scan_id: &str) {
+    if let Ok(jobs) = state.store.jobs_for_scan(scan_id).await {
+        for job in jobs {
+            state.notifier.job_changed(&job.job_id);
+        }
+    }
+}

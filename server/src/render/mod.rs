@@ -1,0 +1,3 @@
+//! Server-side pictures.
+
+pub mod overlay;

@@ -1,0 +1,110 @@
+//! The durable edit logs of calibration sessions.
+
+use anyhow::Context as _;
+
+use super::{AppendEdit, SessionLog, Store, column, to_i64, u64_column};
+
+impl Store {
+    /// Every stored edit of the job's session, by `seq` (empty before the first edit).
+    pub async fn load_session(&self, job_id: &str) -> anyhow::Result<SessionLog> {
+        let rows =
+            sqlx::query("SELECT seq, edit_json FROM session_edits WHERE job_id = $1 ORDER BY seq")
+                .bind(job_id)
+                .fetch_all(&self.pool)
+                .await
+                .with_context(|| format!("reading the session of job {job_id}"))?;
+        let edits = rows
+            .iter()
+            .map(|row| Ok((u64_column(row, "seq")?, column(row, "edit_json")?)))
+            .collect::<anyhow::Result<Vec<_>>>()?;
+        Ok(SessionLog { edits })
+    }
+
+    /// Stores edit `seq` of the job's session with the session's state after it
+    /// (`snapshot_json`), atomically and durably (committed before this returns). Checked in
+    /// this order, nothing written unless `Appended`:
+    /// 1. the caller (`token_id`) must hold a live claim on the job at `now_ms`, else `NotHolder`
+    ///    (also for an unknown job);
+    /// 2. `seq <= last_seq` is a resend: `Duplicate`;
+    /// 3. `seq > last_seq + 1`: `Gap { expected: last_seq + 1 }`.
+    pub async fn append_edit(
+        &self,
+        job_id: &str,
+        token_id: &str,
+        seq: u64,
+        edit_json: &str,
+        snapshot_json: &str,
+        now_ms: i64,
+    ) -> anyhow::Result<AppendEdit> {
+        let seq_i64 = to_i64(seq, "edit seq")?;
+        let mut tx = self.begin_write().await?;
+        // The job row is locked first (PostgreSQL), which also serialises appends to one
+        // session: the claim cannot change, and no other append can slip in, before commit.
+        let claim = self.read_claim(&mut tx, job_id).await?;
+        if !claim.is_some_and(|c| c.is_held_by(token_id, now_ms)) {
+            return Ok(AppendEdit::NotHolder);
+        }
+        let last_seq: Option<i64> =
+            sqlx::query_scalar("SELECT last_seq FROM sessions WHERE job_id = $1")
+                .bind(job_id)
+                .fetch_optional(&mut *tx)
+                .await
+                .with_context(|| format!("reading the last edit of job {job_id}"))?;
+        let last_seq = u64::try_from(last_seq.unwrap_or(0))
+            .with_context(|| format!("negative last_seq in the session of job {job_id}"))?;
+        if seq <= last_seq {
+            return Ok(AppendEdit::Duplicate);
+        }
+        if seq != last_seq + 1 {
+            return Ok(AppendEdit::Gap {
+                expected: last_seq + 1,
+            });
+        }
+        sqlx::query(
+            "INSERT INTO session_edits (job_id, seq, edit_json, token_id, at) \
+             VALUES ($1, $2, $3, $4, $5)",
+        )
+        .bind(job_id)
+        .bind(seq_i64)
+        .bind(edit_json)
+        .bind(token_id)
+        .bind(now_ms)
+        .execute(&mut *tx)
+        .await
+        .with_context(|| format!("storing edit {seq} of job {job_id}"))?;
+        sqlx::query(
+            "INSERT INTO sessions (job_id, last_seq, snapshot_json, updated_at) \
+             VALUES ($1, $2, $3, $4) \
+             ON CONFLICT (job_id) DO UPDATE SET last_seq = excluded.last_seq, \
+             snapshot_json = excluded.snapshot_json, updated_at = excluded.updated_at",
+        )
+        .bind(job_id)
+        .bind(seq_i64)
+        .bind(snapshot_json)
+        .bind(now_ms)
+        .execute(&mut *tx)
+        .await
+        .with_context(|| format!("storing the session state of job {job_id}"))?;
+        tx.commit()
+            .await
+            .with_context(|| format!("committing edit {seq} of job {job_id}"))?;
+        Ok(AppendEdit::Appended)
+    }
+
+    /// The session state after its last edit: `(last_seq, snapshot_json)`, or `None` before
+    /// the first edit.
+    pub async fn session_snapshot(&self, job_id: &str) -> anyhow::Result<Option<(u64, String)>> {
+        let row = sqlx::query("SELECT last_seq, snapshot_json FROM sessions WHERE job_id = $1")
+            .bind(job_id)
+            .fetch_optional(&self.pool)
+            .await
+            .with_context(|| format!("reading the session state of job {job_id}"))?;
+        row.map(|row| {
+            Ok((
+                u64_column(&row, "last_seq")?,
+                column(&row, "snapshot_json")?,
+            ))
+        })
+        .transpose()
+    }
+}

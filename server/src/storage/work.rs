@@ -1,0 +1,209 @@
+//! The background work queue: items are claimed with a lease that the worker renews by
+//! heartbeat; an item whose lease expired belongs to a dead worker and is claimed again.
+//! Leases are compared with the callers' clocks (`now_ms`), so the processes sharing a
+//! database need roughly synchronised clocks (a skew shortens or lengthens leases by as much).
+
+use std::collections::HashMap;
+
+use anyhow::Context as _;
+use sqlx::AssertSqlSafe;
+
+use super::{Backend, Store, WorkFailure, WorkItem, WorkState, column};
+
+impl Store {
+    /// Claims the next runnable item for `worker_id` (unique per worker process) until
+    /// `now_ms + lease_ms`: a queued item whose `run_after` has come, or a running item whose
+    /// lease expired; highest priority first, then oldest. One statement, so two workers never
+    /// get the same item (PostgreSQL: `FOR UPDATE SKIP LOCKED`; SQLite: a single writer).
+    /// Check [`WorkItem::is_exhausted`] before running it.
+    pub async fn claim_work(
+        &self,
+        worker_id: &str,
+        now_ms: i64,
+        lease_ms: i64,
+    ) -> anyhow::Result<Option<WorkItem>> {
+        let skip_locked = match self.backend {
+            Backend::Sqlite => "",
+            Backend::Postgres => " FOR UPDATE SKIP LOCKED",
+        };
+        let sql = format!(
+            "UPDATE work SET state = 'running', lease_owner = $1, lease_expires_at = $2, \
+             attempts = attempts + 1, updated_at = $3 \
+             WHERE id = (SELECT id FROM work \
+                 WHERE (state = 'queued' AND run_after <= $3) \
+                    OR (state = 'running' AND lease_expires_at <= $3) \
+                 ORDER BY priority DESC, id LIMIT 1{skip_locked}) \
+             RETURNING id, kind, subject, payload, attempts, max_attempts"
+        );
+        let row = sqlx::query(AssertSqlSafe(sql))
+            .bind(worker_id)
+            .bind(now_ms.saturating_add(lease_ms))
+            .bind(now_ms)
+            .fetch_optional(&self.pool)
+            .await
+            .with_context(|| format!("claiming work for {worker_id}"))?;
+        let Some(row) = row else {
+            return Ok(None);
+        };
+        let attempts: i64 = column(&row, "attempts")?;
+        let max_attempts: i64 = column(&row, "max_attempts")?;
+        Ok(Some(WorkItem {
+            id: column(&row, "id")?,
+            kind: column(&row, "kind")?,
+            subject: column(&row, "subject")?,
+            payload: column(&row, "payload")?,
+            attempts: i32::try_from(attempts).context("attempts out of range")?,
+            max_attempts: i32::try_from(max_attempts).context("max_attempts out of range")?,
+        }))
+    }
+
+    /// Extends the caller's lease to `now_ms + lease_ms`. False when the lease was lost: another
+    /// worker took the item over after the lease expired, or it is no longer running. A lease
+    /// that expired but was not taken over is still the caller's.
+    pub async fn heartbeat_work(
+        &self,
+        id: i64,
+        worker_id: &str,
+        now_ms: i64,
+        lease_ms: i64,
+    ) -> anyhow::Result<bool> {
+        let done = sqlx::query(
+            "UPDATE work SET lease_expires_at = $1, updated_at = $2 \
+             WHERE id = $3 AND state = 'running' AND lease_owner = $4",
+        )
+        .bind(now_ms.saturating_add(lease_ms))
+        .bind(now_ms)
+        .bind(id)
+        .bind(worker_id)
+        .execute(&self.pool)
+        .await
+        .with_context(|| format!("renewing the lease on work item {id}"))?;
+        Ok(done.rows_affected() == 1)
+    }
+
+    /// Marks the caller's item done. False when the caller lost the lease (the other worker's
+    /// result counts).
+    pub async fn complete_work(&self, id: i64, worker_id: &str) -> anyhow::Result<bool> {
+        let done = sqlx::query(
+            "UPDATE work SET state = 'done', lease_expires_at = NULL \
+             WHERE id = $1 AND state = 'running' AND lease_owner = $2",
+        )
+        .bind(id)
+        .bind(worker_id)
+        .execute(&self.pool)
+        .await
+        .with_context(|| format!("completing work item {id}"))?;
+        Ok(done.rows_affected() == 1)
+    }
+
+    /// Reports a failed attempt. With `retry_at_ms` and attempts left the item is queued again
+    /// for that time ([`WorkFailure::Retrying`]); otherwise it is failed for good
+    /// ([`WorkFailure::GaveUp`]). `error` is kept as the item's last error.
+    pub async fn fail_work(
+        &self,
+        id: i64,
+        worker_id: &str,
+        error: &str,
+        retry_at_ms: Option<i64>,
+    ) -> anyhow::Result<WorkFailure> {
+        let row = sqlx::query(
+            "UPDATE work SET \
+                 state = CASE WHEN $1 IS NOT NULL AND attempts < max_attempts \
+                     THEN 'queued' ELSE 'failed' END, \
+                 run_after = CASE WHEN $1 IS NOT NULL AND attempts < max_attempts \
+                     THEN $1 ELSE run_after END, \
+                 lease_expires_at = NULL, last_error = $2 \
+             WHERE id = $3 AND state = 'running' AND lease_owner = $4 \
+             RETURNING state",
+        )
+        .bind(retry_at_ms)
+        .bind(error)
+        .bind(id)
+        .bind(worker_id)
+        .fetch_optional(&self.pool)
+        .await
+        .with_context(|| format!("recording the failure of work item {id}"))?;
+        let Some(row) = row else {
+            return Ok(WorkFailure::LeaseLost);
+        };
+        let state: String = column(&row, "state")?;
+        Ok(if state == WorkState::Queued.as_str() {
+            WorkFailure::Retrying
+        } else {
+            WorkFailure::GaveUp
+        })
+    }
+
+    /// Queues an item, runnable at once, and wakes the workers. Returns its id.
+    pub async fn enqueue_work(
+        &self,
+        kind: &str,
+        subject: &str,
+        payload: &str,
+        priority: i32,
+        max_attempts: i32,
+        now_ms: i64,
+    ) -> anyhow::Result<i64> {
+        let mut tx = self.begin_write().await?;
+        let id: i64 = sqlx::query_scalar(
+            "INSERT INTO work (kind, subject, payload, priority, state, attempts, max_attempts, \
+             run_after, created_at, updated_at) \
+             VALUES ($1, $2, $3, $4, 'queued', 0, $5, $6, $6, $6) RETURNING id",
+        )
+        .bind(kind)
+        .bind(subject)
+        .bind(payload)
+        .bind(i64::from(priority))
+        .bind(i64::from(max_attempts))
+        .bind(now_ms)
+        .fetch_one(&mut *tx)
+        .await
+        .with_context(|| format!("queueing {kind} work for {subject}"))?;
+        self.notify_work(&mut tx).await?;
+        tx.commit()
+            .await
+            .with_context(|| format!("committing {kind} work for {subject}"))?;
+        Ok(id)
+    }
+
+    /// When the worker should look again: the earliest `run_after` of a queued item or lease
+    /// expiry of a running one, but never before `now_ms` (`Some(now_ms)`: something is due
+    /// now). `None` when nothing is queued or running.
+    pub async fn next_work_due(&self, now_ms: i64) -> anyhow::Result<Option<i64>> {
+        let due: Option<i64> = sqlx::query_scalar(
+            "SELECT MIN(CASE WHEN state = 'queued' THEN run_after ELSE lease_expires_at END) \
+             FROM work WHERE state IN ('queued', 'running')",
+        )
+        .fetch_one(&self.pool)
+        .await
+        .context("finding the next due work")?;
+        Ok(due.map(|t| t.max(now_ms)))
+    }
+
+    /// Items not finished yet (queued or running).
+    pub async fn queue_depth(&self) -> anyhow::Result<i64> {
+        sqlx::query_scalar("SELECT COUNT(*) FROM work WHERE state IN ('queued', 'running')")
+            .fetch_one(&self.pool)
+            .await
+            .context("counting queued work")
+    }
+
+    /// How many items are in each state, every state listed (for metrics).
+    pub async fn count_work_by_state(&self) -> anyhow::Result<Vec<(WorkState, i64)>> {
+        let rows = sqlx::query("SELECT state, COUNT(*) AS n FROM work GROUP BY state")
+            .fetch_all(&self.pool)
+            .await
+            .context("counting work by state")?;
+        let mut counts: HashMap<WorkState, i64> = HashMap::new();
+        for row in &rows {
+            let state: String = column(row, "state")?;
+            let state = WorkState::parse(&state)
+                .with_context(|| format!("unknown work state '{state}'"))?;
+            counts.insert(state, column(row, "n")?);
+        }
+        Ok(WorkState::ALL
+            .into_iter()
+            .map(|s| (s, counts.get(&s).copied().unwrap_or(0)))
+            .collect())
+    }
+}

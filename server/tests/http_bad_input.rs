@@ -1,0 +1,432 @@
+//! Bad requests, as a table: each row asserts the status and the error code, and that nothing
+//! was stored. Runs on SQLite and on PostgreSQL.
+#![allow(clippy::unwrap_used, clippy::cast_lossless)] // test code: a panic is the failure report
+
+mod common;
+
+use common::db::TestDb;
+use common::server::{TestServer, synthetic_scan_bytes};
+use serde_json::{Value, json};
+use xrcal_server::storage::Role;
+
+/// What is stored: scans, and files in the blob folder (staging included).
+async fn stored(server: &TestServer) -> (i64, usize) {
+    fn count_files(dir: &std::path::Path) -> usize {
+        std::fs::read_dir(dir)
+            .map(|entries| {
+                entries
+                    .flatten()
+                    .map(|e| {
+                        if e.path().is_dir() {
+                            count_files(&e.path())
+                        } else {
+                            1
+                        }
+                    })
+                    .sum()
+            })
+            .unwrap_or(0)
+    }
+    (
+        server.state.store.count_scans().await.unwrap(),
+        count_files(&server.blobs_dir),
+    )
+}
+
+fn code(body: &Value) -> &str {
+    body["error"]["code"]
+        .as_str()
+        .unwrap_or("<no JSON error body>")
+}
+
+async fn bad_requests_are_refused_and_store_nothing(db: &TestDb) -> anyhow::Result<()> {
+    let server = TestServer::start(db, |config| config.upload.max_bytes = 1 << 20).await;
+    let car1 = server.token(Role::Vehicle, Some("car-1"), "car 1").await;
+    let car2 = server.token(Role::Vehicle, Some("car-2"), "car 2").await;
+    let alice = server.token(Role::Staff, None, "alice").await;
+    let bob = server.token(Role::Staff, None, "bob").await;
+    let operator = server.token(Role::Operator, None, "ops").await;
+    let good = synthetic_scan_bytes(3);
+    let (status, body) = server.upload(&car1, good.clone(), Some("good")).await;
+    assert_eq!(status, 201, "{body}");
+    let job_id = body["jobs"][0]["job_id"].as_str().unwrap().to_owned();
+    server.wait_meshed(&job_id, &alice).await;
+    let baseline = stored(&server).await;
+
+    // Upload rows: (name, token, content type, body, extra header, status, code).
+    let mut truncated = good.clone();
+    truncated.truncate(good.len() / 2);
+    let without_info = {
+        use xrcal_shared::scan::encode::encode_scan;
+        use xrcal_shared::scan::messages::MessageKind;
+        use xrcal_shared::synth::{LidarPreset, SynthOptions, synthesize};
+        let options = SynthOptions {
+            image_width: 320,
+            image_height: 200,
+            ..SynthOptions::new(LidarPreset::Vlp16, 4)
+        };
+        let messages: Vec<_> = encode_scan(&synthesize(&options).scan, 1)
+            .unwrap()
+            .into_iter()
+            .filter(|m| m.kind != MessageKind::CameraInfo)
+            .collect();
+        xrcal_server::mcap_write::write_messages(
+            &messages,
+            1,
+            xrcal_server::mcap_write::ChunkCompression::Zstd,
+            std::io::Cursor::new(Vec::new()),
+        )
+        .unwrap()
+        .into_inner()
+    };
+    let random: Vec<u8> = (0..200_000u32)
+        .map(|i| (i.wrapping_mul(2_654_435_761) >> 13) as u8)
+        .collect();
+    let oversized = vec![0u8; (1 << 20) + 10];
+    let wrong_digest = "sha-256=:47DEQpj8HBSa+/TImW+5JCeuQeRkm5NMpJWZG3hSuFU=:";
+    type Row<'a> = (
+        &'a str,
+        Option<&'a str>,
+        &'a str,
+        Vec<u8>,
+        Option<(&'a str, &'a str)>,
+        u16,
+        &'a str,
+    );
+    let rows: Vec<Row<'_>> = vec![
+        (
+            "no token",
+            None,
+            "application/x-mcap",
+            good.clone(),
+            None,
+            401,
+            "unauthorized",
+        ),
+        (
+            "a wrong token",
+            Some("xrcal_vehicle_notarealtoken"),
+            "application/x-mcap",
+            good.clone(),
+            None,
+            401,
+            "unauthorized",
+        ),
+        (
+            "a staff token uploading",
+            Some(&alice),
+            "application/x-mcap",
+            good.clone(),
+            None,
+            403,
+            "forbidden",
+        ),
+        (
+            "a JSON content type",
+            Some(&car1),
+            "application/json",
+            good.clone(),
+            None,
+            415,
+            "unsupported_media_type",
+        ),
+        (
+            "random bytes",
+            Some(&car1),
+            "application/octet-stream",
+            random,
+            None,
+            422,
+            "not_mcap",
+        ),
+        (
+            "a truncated MCAP",
+            Some(&car1),
+            "application/x-mcap",
+            truncated,
+            None,
+            422,
+            "scan_truncated",
+        ),
+        (
+            "an MCAP without camera info",
+            Some(&car1),
+            "application/x-mcap",
+            without_info,
+            None,
+            422,
+            "no_camera_info",
+        ),
+        (
+            "a body over the cap",
+            Some(&car1),
+            "application/x-mcap",
+            oversized,
+            None,
+            413,
+            "scan_too_large",
+        ),
+        (
+            "a wrong Content-Digest",
+            Some(&car1),
+            "application/x-mcap",
+            good.clone(),
+            Some(("content-digest", wrong_digest)),
+            400,
+            "digest_mismatch",
+        ),
+        (
+            "a malformed Content-Digest",
+            Some(&car1),
+            "application/x-mcap",
+            good.clone(),
+            Some(("content-digest", "sha-256=:!!:")),
+            400,
+            "bad_digest",
+        ),
+    ];
+    for (name, token, content_type, body, header, status, expected_code) in rows {
+        let mut request = server
+            .http
+            .post(format!("{}/api/v1/scans", server.base))
+            .header("content-type", content_type)
+            .body(body);
+        if let Some(t) = token {
+            request = request.bearer_auth(t);
+        }
+        if let Some((k, v)) = header {
+            request = request.header(k, v);
+        }
+        let response = request.send().await.unwrap();
+        let got = response.status().as_u16();
+        let body: Value = response.json().await.unwrap_or(Value::Null);
+        assert_eq!(
+            (got, code(&body)),
+            (status, expected_code),
+            "{name}: {body}"
+        );
+        assert!(
+            !body["error"]["message"].as_str().unwrap_or("").is_empty(),
+            "{name}: a message"
+        );
+        assert_eq!(stored(&server).await, baseline, "{name}: nothing stored");
+    }
+
+    // Another vehicle's token on every job route → 404, like an unknown id.
+    let job_routes = [
+        ("GET", format!("/api/v1/jobs/{job_id}")),
+        ("GET", format!("/api/v1/jobs/{job_id}/mesh")),
+        ("GET", format!("/api/v1/jobs/{job_id}/image")),
+        ("GET", format!("/api/v1/jobs/{job_id}/camera")),
+        ("GET", format!("/api/v1/jobs/{job_id}/initial")),
+        ("POST", format!("/api/v1/jobs/{job_id}/claim")),
+        ("POST", format!("/api/v1/jobs/{job_id}/release")),
+        ("GET", format!("/api/v1/jobs/{job_id}/session")),
+        ("POST", format!("/api/v1/jobs/{job_id}/submit")),
+        ("GET", format!("/api/v1/jobs/{job_id}/result")),
+        ("GET", format!("/api/v1/jobs/{job_id}/overlay.png")),
+    ];
+    for (method, path) in &job_routes {
+        for (who, token, status, expected_code) in [
+            ("another vehicle", Some(car2.as_str()), 404, "not_found"),
+            ("no token", None, 401, "unauthorized"),
+            (
+                "a wrong token",
+                Some("xrcal_staff_wrong"),
+                401,
+                "unauthorized",
+            ),
+        ] {
+            let url = format!("{}{path}", server.base);
+            let mut request = if *method == "GET" {
+                server.http.get(url)
+            } else {
+                server.http.post(url)
+            };
+            if let Some(t) = token {
+                request = request.bearer_auth(t);
+            }
+            let response = request.send().await.unwrap();
+            let got = response.status().as_u16();
+            let body: Value = response.json().await.unwrap_or(Value::Null);
+            assert_eq!(
+                (got, code(&body)),
+                (status, expected_code),
+                "{who} on {method} {path}: {body}"
+            );
+        }
+    }
+    let (status, body) = server
+        .get_json("/api/v1/jobs/job_doesnotexist", Some(&alice))
+        .await;
+    assert_eq!((status, code(&body)), (404, "not_found"));
+    let (status, body) = server.get_json("/api/v1/jobs", Some(&car1)).await;
+    assert_eq!(
+        (status, code(&body)),
+        (403, "forbidden"),
+        "vehicles may not list the fleet"
+    );
+
+    // Malformed queries.
+    for (path, expected_code) in [
+        ("/api/v1/jobs?status=sleeping", "bad_status"),
+        ("/api/v1/jobs?limit=0", "bad_limit"),
+        ("/api/v1/jobs?limit=abc", "bad_query"),
+        ("/api/v1/jobs?cursor=garbage!!", "bad_cursor"),
+        ("/api/v1/jobs?colour=red", "bad_query"),
+    ] {
+        let (status, body) = server.get_json(path, Some(&operator)).await;
+        assert_eq!(
+            (status, code(&body)),
+            (400, expected_code),
+            "{path}: {body}"
+        );
+    }
+    let (status, body) = server
+        .get_json(
+            &format!("/api/v1/jobs/{job_id}/result?wait=soon"),
+            Some(&car1),
+        )
+        .await;
+    assert_eq!((status, code(&body)), (400, "bad_query"), "{body}");
+    let (status, body) = server.get_json("/api/v1/nothing-here", Some(&alice)).await;
+    assert_eq!((status, code(&body)), (404, "no_route"));
+
+    // Claims: a second staff member is refused; operators may not claim.
+    let (status, _) = server
+        .post(
+            &format!("/api/v1/jobs/{job_id}/claim"),
+            Some(&alice),
+            "application/json",
+            vec![],
+        )
+        .await;
+    assert_eq!(status, 200);
+    let (status, body) = server
+        .post(
+            &format!("/api/v1/jobs/{job_id}/claim"),
+            Some(&bob),
+            "application/json",
+            vec![],
+        )
+        .await;
+    assert_eq!((status, code(&body)), (409, "claimed_by_other"));
+    let (status, body) = server
+        .post(
+            &format!("/api/v1/jobs/{job_id}/claim"),
+            Some(&operator),
+            "application/json",
+            vec![],
+        )
+        .await;
+    assert_eq!((status, code(&body)), (403, "forbidden"));
+    let (status, body) = server
+        .post(
+            &format!("/api/v1/jobs/{job_id}/submit"),
+            Some(&bob),
+            "application/json",
+            vec![],
+        )
+        .await;
+    assert_eq!(
+        (status, code(&body)),
+        (409, "not_holder"),
+        "only the holder submits"
+    );
+    let (status, body) = server
+        .get_json(&format!("/api/v1/jobs/{job_id}/session"), Some(&alice))
+        .await;
+    assert_eq!((status, code(&body)), (426, "websocket_required"));
+
+    // Malformed JSON on every JSON route (submit takes a body), and non-rigid poses.
+    for bad in [
+        &b"{bad"[..],
+        b"[1,2,3]",
+        b"{\"camera_from_lidar\": 5}",
+        b"{\"camera_from_lidar\": [[2,0,0,0],[0,1,0,0],[0,0,1,0],[0,0,0,1]]}",
+        b"{\"pose\": []}",
+    ] {
+        let (status, body) = server
+            .post(
+                &format!("/api/v1/jobs/{job_id}/submit"),
+                Some(&alice),
+                "application/json",
+                bad.to_vec(),
+            )
+            .await;
+        assert_eq!(
+            (status, code(&body)),
+            (400, "bad_json"),
+            "{}: {body}",
+            String::from_utf8_lossy(bad)
+        );
+    }
+
+    // The edit stream: a skipped seq, malformed frames, an impossible edit; none is stored.
+    let mut session = server.session(&job_id, &alice).await;
+    let state = session.next().await;
+    assert_eq!(state["state"]["last_seq"], 0);
+    session.send(json!({"seq": 2, "edit": {"undo": {}}})).await;
+    let error = session.next().await;
+    assert_eq!(error["error"]["code"], "seq_gap", "{error}");
+    assert_eq!(session.next().await["state"]["last_seq"], 0);
+    session
+        .send(json!({"seq": 1, "edit": {"teleport": {}}}))
+        .await;
+    assert_eq!(session.next().await["error"]["code"], "bad_frame");
+    session.send(json!("not even an object")).await;
+    assert_eq!(session.next().await["error"]["code"], "bad_frame");
+    session
+        .send(json!({"seq": 1, "edit": {"remove_anchor": {"id": "missing"}}}))
+        .await;
+    assert_eq!(session.next().await["error"]["code"], "bad_edit");
+    assert_eq!(session.next().await["state"]["last_seq"], 0);
+    session.send(json!({"seq": 1, "edit": {"undo": {}}})).await;
+    assert_eq!(
+        session.next().await,
+        json!({"ack": 1}),
+        "the stream still works"
+    );
+    session.close().await;
+    assert_eq!(
+        server.state.store.load_session(&job_id).await?.edits.len(),
+        1,
+        "only the good edit is stored"
+    );
+    Ok(())
+}
+
+async fn uploads_are_rate_limited_per_token(db: &TestDb) -> anyhow::Result<()> {
+    let server = TestServer::start(db, |config| {
+        config.upload.per_minute = 1.0;
+        config.upload.burst = 2.0;
+    })
+    .await;
+    let car = server.token(Role::Vehicle, Some("car-9"), "car 9").await;
+    let other = server.token(Role::Vehicle, Some("car-8"), "car 8").await;
+    for i in 0..2 {
+        let (status, body) = server
+            .upload(&car, vec![0u8; 10], Some(&format!("k{i}")))
+            .await;
+        assert_eq!((status, code(&body)), (422, "not_mcap"));
+    }
+    let response = server
+        .http
+        .post(format!("{}/api/v1/scans", server.base))
+        .bearer_auth(&car)
+        .header("content-type", "application/x-mcap")
+        .body(vec![0u8; 10])
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(response.status().as_u16(), 429);
+    assert!(response.headers().get("retry-after").is_some());
+    let (status, _) = server.upload(&other, vec![0u8; 10], None).await;
+    assert_eq!(status, 422, "another token has its own bucket");
+    Ok(())
+}
+
+backend_tests!(
+    bad_requests_are_refused_and_store_nothing,
+    uploads_are_rate_limited_per_token
+);

@@ -1,0 +1,320 @@
+//! The whole flow over real sockets, on SQLite and on PostgreSQL: a vehicle uploads scans (every
+//! real scan in ../shared/data and synthetic ones), jobs reach `ready` with mesh counts, staff
+//! claim one, stream edits over the WebSocket, submit, and the vehicle's long-poll returns the
+//! extrinsic.
+#![allow(clippy::unwrap_used, clippy::cast_lossless)] // test code: a panic is the failure report
+
+mod common;
+
+use std::time::Duration;
+
+use common::db::TestDb;
+use common::server::{TestServer, shifted_pose, synthetic_scan_bytes};
+use serde_json::{Value, json};
+use xrcal_server::storage::Role;
+
+async fn full_flow(db: &TestDb) -> anyhow::Result<()> {
+    let server = TestServer::start(db, |_| {}).await;
+    let vehicle = server.token(Role::Vehicle, Some("car-1"), "car 1").await;
+    let alice = server.token(Role::Staff, None, "alice").await;
+    let bob = server.token(Role::Staff, None, "bob").await;
+    let operator = server.token(Role::Operator, None, "ops").await;
+
+    // Uploads: two synthetic scans and every real scan.
+    let mut scans: Vec<(String, Vec<u8>)> = (1..=2)
+        .map(|seed| (format!("synthetic seed {seed}"), synthetic_scan_bytes(seed)))
+        .collect();
+    if let Some(dir) = common::shared_data_dir() {
+        for path in common::scans_below(&dir) {
+            scans.push((path.display().to_string(), std::fs::read(&path).unwrap()));
+        }
+    }
+    let mut jobs = Vec::new();
+    for (name, bytes) in &scans {
+        let (status, body) = server.upload(&vehicle, bytes.clone(), Some(name)).await;
+        assert_eq!(status, 201, "{name}: {body}");
+        let made = body["jobs"].as_array().unwrap();
+        assert!(!made.is_empty(), "{name}");
+        for job in made {
+            assert_eq!(job["status"], "received");
+            jobs.push(job["job_id"].as_str().unwrap().to_owned());
+        }
+    }
+    for job_id in &jobs {
+        let job = server.wait_meshed(job_id, &alice).await;
+        assert_eq!(job["status"], "ready", "{job}");
+        assert!(job["mesh"]["triangles"].as_u64().unwrap() > 1000, "{job}");
+        assert!(job["mesh"]["vertices"].as_u64().unwrap() > 500, "{job}");
+    }
+    let (status, list) = server
+        .get_json("/api/v1/jobs?status=ready&limit=200", Some(&operator))
+        .await;
+    assert_eq!(status, 200);
+    assert_eq!(list["jobs"].as_array().unwrap().len(), jobs.len());
+
+    // The client's assets.
+    let job_id = jobs[0].clone();
+    let (status, glb) = server
+        .get(&format!("/api/v1/jobs/{job_id}/mesh"), Some(&alice))
+        .await;
+    assert_eq!(status, 200);
+    let mesh = xrcal_shared::mesh::read_glb(&glb).unwrap();
+    assert!(!mesh.triangles.is_empty());
+    let (status, png) = server
+        .get(&format!("/api/v1/jobs/{job_id}/image"), Some(&alice))
+        .await;
+    assert_eq!((status, &png[1..4]), (200, &b"PNG"[..]));
+    let (status, camera) = server
+        .get_json(&format!("/api/v1/jobs/{job_id}/camera"), Some(&alice))
+        .await;
+    assert_eq!(status, 200);
+    assert_eq!(camera["width"], 480);
+    let (status, initial) = server
+        .get_json(&format!("/api/v1/jobs/{job_id}/initial"), Some(&alice))
+        .await;
+    assert_eq!(status, 200);
+    let initial_pose = initial["camera_from_lidar"].clone();
+
+    // Claim: alice wins, bob is told who holds it.
+    let (status, claimed) = server
+        .post(
+            &format!("/api/v1/jobs/{job_id}/claim"),
+            Some(&alice),
+            "application/json",
+            vec![],
+        )
+        .await;
+    assert_eq!(
+        (status, claimed["status"].as_str()),
+        (200, Some("claimed")),
+        "{claimed}"
+    );
+    let (status, refused) = server
+        .post(
+            &format!("/api/v1/jobs/{job_id}/claim"),
+            Some(&bob),
+            "application/json",
+            vec![],
+        )
+        .await;
+    assert_eq!(status, 409);
+    assert_eq!(refused["error"]["code"], "claimed_by_other");
+    assert!(
+        refused["error"]["message"]
+            .as_str()
+            .unwrap()
+            .contains("alice")
+    );
+
+    // The edit stream.
+    let mut session = server.session(&job_id, &alice).await;
+    let state = session.next().await;
+    assert_eq!(state["state"]["last_seq"], 0);
+    assert_eq!(state["state"]["camera_from_lidar"], initial_pose);
+    let mut last_pose = initial_pose.clone();
+    for seq in 1..=5 {
+        last_pose = shifted_pose(&initial_pose, 0.01 * seq as f64);
+        session
+            .send(json!({"seq": seq, "edit": {"set_pose": {"camera_from_lidar": last_pose}}}))
+            .await;
+        assert_eq!(session.next().await, json!({"ack": seq}));
+    }
+    session.send(json!({"seq": 6, "edit": {"add_anchor": {"id": "a1", "point_in_lidar": [5.0, 1.0, 0.5], "pixel": [240.0, 150.0]}}})).await;
+    assert_eq!(session.next().await, json!({"ack": 6}));
+    session.send(json!({"seq": 7, "edit": {"undo": {}}})).await;
+    assert_eq!(session.next().await, json!({"ack": 7}));
+    session.send(json!({"seq": 8, "edit": {"redo": {}}})).await;
+    assert_eq!(session.next().await, json!({"ack": 8}));
+    session.close().await;
+
+    // Reconnecting resumes where it was.
+    let mut session = server.session(&job_id, &alice).await;
+    let state = session.next().await;
+    assert_eq!(state["state"]["last_seq"], 8);
+    assert_eq!(state["state"]["anchors"].as_array().unwrap().len(), 1);
+    assert_eq!(state["state"]["camera_from_lidar"], last_pose);
+    // A resend of an acknowledged edit is acknowledged again and changes nothing.
+    session.send(json!({"seq": 8, "edit": {"redo": {}}})).await;
+    assert_eq!(session.next().await, json!({"ack": 8}));
+    session.close().await;
+
+    // The vehicle long-polls while staff submit the session's pose (empty body).
+    let poll = {
+        let http = server.http.clone();
+        let url = format!("{}/api/v1/jobs/{job_id}/result?wait=60", server.base);
+        let vehicle = vehicle.clone();
+        tokio::spawn(async move {
+            let started = std::time::Instant::now();
+            let response = http.get(url).bearer_auth(vehicle).send().await.unwrap();
+            (
+                response.status().as_u16(),
+                response.json::<Value>().await.unwrap(),
+                started.elapsed(),
+            )
+        })
+    };
+    tokio::time::sleep(Duration::from_millis(500)).await;
+    let (status, submitted) = server
+        .post(
+            &format!("/api/v1/jobs/{job_id}/submit"),
+            Some(&alice),
+            "application/json",
+            vec![],
+        )
+        .await;
+    assert_eq!(
+        (status, submitted["status"].as_str()),
+        (200, Some("delivered")),
+        "{submitted}"
+    );
+    let (status, result, waited) = poll.await.unwrap();
+    assert_eq!(status, 200, "{result}");
+    assert!(
+        waited < Duration::from_secs(30),
+        "the long-poll woke on delivery ({waited:?})"
+    );
+    assert_eq!(
+        result["camera_from_lidar"], last_pose,
+        "exactly the session's pose is delivered"
+    );
+    assert_eq!(result["method"], "manual");
+
+    let (_, job) = server
+        .get_json(&format!("/api/v1/jobs/{job_id}"), Some(&vehicle))
+        .await;
+    let history: Vec<&str> = job["history"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|h| h["status"].as_str().unwrap())
+        .collect();
+    assert_eq!(
+        history,
+        [
+            "received",
+            "meshing",
+            "ready",
+            "claimed",
+            "submitted",
+            "delivered"
+        ]
+    );
+
+    // A second job, submitted with an explicit pose.
+    let other = jobs[1].clone();
+    let (status, _) = server
+        .post(
+            &format!("/api/v1/jobs/{other}/claim"),
+            Some(&bob),
+            "application/json",
+            vec![],
+        )
+        .await;
+    assert_eq!(status, 200);
+    let pose = json!([
+        [0.0, -1.0, 0.0, 0.1],
+        [0.0, 0.0, -1.0, 0.2],
+        [1.0, 0.0, 0.0, 0.3],
+        [0.0, 0.0, 0.0, 1.0]
+    ]);
+    let body = serde_json::to_vec(&json!({"camera_from_lidar": pose})).unwrap();
+    let (status, _) = server
+        .post(
+            &format!("/api/v1/jobs/{other}/submit"),
+            Some(&bob),
+            "application/json",
+            body,
+        )
+        .await;
+    assert_eq!(status, 200);
+    let (status, result) = server
+        .get_json(&format!("/api/v1/jobs/{other}/result"), Some(&vehicle))
+        .await;
+    assert_eq!((status, &result["camera_from_lidar"]), (200, &pose));
+
+    // Not yet delivered: 202.
+    let (status, pending) = server
+        .get_json(
+            &format!("/api/v1/jobs/{}/result?wait=0.2", jobs[2]),
+            Some(&vehicle),
+        )
+        .await;
+    assert_eq!((status, pending["status"].as_str()), (202, Some("ready")));
+
+    // Operators see overlays; the service reports itself.
+    let (status, png) = server
+        .get(
+            &format!("/api/v1/jobs/{job_id}/overlay.png?pose=result"),
+            Some(&operator),
+        )
+        .await;
+    assert_eq!((status, &png[1..4]), (200, &b"PNG"[..]));
+    let (status, metrics) = server.get("/metrics", None).await;
+    let metrics = String::from_utf8(metrics).unwrap();
+    assert_eq!(status, 200);
+    assert!(
+        metrics.contains("xrcal_jobs{status=\"delivered\"} 2"),
+        "{metrics}"
+    );
+    assert!(metrics.contains(&format!("xrcal_uploads_total {}", scans.len())));
+    let (status, ready) = server.get_json("/readyz", None).await;
+    assert_eq!((status, ready["status"].as_str()), (200, Some("ready")));
+    Ok(())
+}
+
+async fn openapi_lists_every_route(db: &TestDb) -> anyhow::Result<()> {
+    let server = TestServer::start(db, |_| {}).await;
+    let (status, doc) = server.get_json("/api/v1/openapi.json", None).await;
+    assert_eq!(status, 200);
+    let paths = doc["paths"].as_object().unwrap();
+    for path in [
+        "/api/v1/scans",
+        "/api/v1/jobs",
+        "/api/v1/jobs/{id}",
+        "/api/v1/jobs/{id}/mesh",
+        "/api/v1/jobs/{id}/image",
+        "/api/v1/jobs/{id}/camera",
+        "/api/v1/jobs/{id}/initial",
+        "/api/v1/jobs/{id}/claim",
+        "/api/v1/jobs/{id}/release",
+        "/api/v1/jobs/{id}/session",
+        "/api/v1/jobs/{id}/submit",
+        "/api/v1/jobs/{id}/result",
+        "/api/v1/jobs/{id}/overlay.png",
+        "/healthz",
+        "/readyz",
+        "/metrics",
+        "/api/v1/openapi.json",
+    ] {
+        assert!(
+            paths.contains_key(path),
+            "{path} missing from the OpenAPI document"
+        );
+    }
+    Ok(())
+}
+
+async fn same_key_twenty_times_concurrently_makes_one_scan(db: &TestDb) -> anyhow::Result<()> {
+    let server = TestServer::start(db, |_| {}).await;
+    let vehicle = server.token(Role::Vehicle, Some("car-7"), "car 7").await;
+    let bytes = synthetic_scan_bytes(11);
+    let uploads = (0..20).map(|_| server.upload(&vehicle, bytes.clone(), Some("same-key")));
+    let answers = futures::future::join_all(uploads).await;
+    let first = &answers[0].1;
+    for (status, body) in &answers {
+        assert_eq!(*status, 201, "{body}");
+        assert_eq!(body, first, "every answer is the first answer");
+    }
+    assert_eq!(server.state.store.count_scans().await?, 1);
+    let files = std::fs::read_dir(server.blobs_dir.join("scans"))
+        .map(|d| d.count())
+        .unwrap_or(0);
+    assert_eq!(files, 1, "one scan blob");
+    Ok(())
+}
+
+backend_tests!(
+    full_flow,
+    openapi_lists_every_route,
+    same_key_twenty_times_concurrently_makes_one_scan
+);
