@@ -20,7 +20,11 @@ fn main() -> anyhow::Result<()> {
     let root = workspace_root();
     std::env::set_current_dir(&root)?;
     match args.first().map(String::as_str) {
-        Some("setup") => setup(),
+        Some("setup") => {
+            setup()?;
+            setup_apt()?;
+            setup_npm(&root)
+        }
         Some("build-web") => build_web(&root, true),
         Some("test") => test(&root, &args[1..]),
         Some("run") => run_demo(&root, &args[1..]),
@@ -79,6 +83,81 @@ fn cargo() -> Command {
     // A RUSTFLAGS variable, even an empty one, would override .cargo/config.toml's wasm cfg.
     cmd.env_remove("RUSTFLAGS");
     cmd
+}
+
+/// Debian packages the tests need: Chromium for the browser tests (never a downloaded browser),
+/// lavapipe (Mesa's software Vulkan) so wgpu renders without a GPU.
+const APT_PACKAGES: &[(&str, &str)] = &[
+    ("chromium", "/usr/bin/chromium"),
+    (
+        "mesa-vulkan-drivers",
+        "/usr/share/vulkan/icd.d/lvp_icd.x86_64.json",
+    ),
+    ("libegl1", "/usr/lib/x86_64-linux-gnu/libEGL.so.1"),
+    ("libgl1-mesa-dri", "/usr/lib/x86_64-linux-gnu/dri"),
+];
+
+fn setup_apt() -> anyhow::Result<()> {
+    step("setup: system packages");
+    let missing: Vec<&str> = APT_PACKAGES
+        .iter()
+        .filter(|(_, probe)| !Path::new(probe).exists())
+        .map(|(name, _)| *name)
+        .collect();
+    if missing.is_empty() {
+        eprintln!(
+            "{} already installed",
+            APT_PACKAGES
+                .iter()
+                .map(|(n, _)| *n)
+                .collect::<Vec<_>>()
+                .join(", ")
+        );
+        return Ok(());
+    }
+    let is_root = output_of(Command::new("id").arg("-u")).is_some_and(|id| id.trim() == "0");
+    let apt = |args: &[&str]| {
+        let mut cmd = if is_root {
+            Command::new("apt-get")
+        } else {
+            let mut c = Command::new("sudo");
+            c.arg("apt-get");
+            c
+        };
+        cmd.args(args).env("DEBIAN_FRONTEND", "noninteractive");
+        cmd
+    };
+    run(&mut apt(&["update", "-q"]))?;
+    run(apt(&["install", "-y", "-q", "--no-install-recommends"]).args(&missing))?;
+    Ok(())
+}
+
+fn setup_npm(root: &Path) -> anyhow::Result<()> {
+    let tests = root.join("tests");
+    if !tests.join("package.json").exists() {
+        return Ok(());
+    }
+    step("setup: npm packages for the browser tests");
+    let lock = tests.join("package-lock.json");
+    let installed = tests.join("node_modules").join(".package-lock.json");
+    let is_current = installed.exists()
+        && lock.exists()
+        && std::fs::metadata(&installed)?.modified()? >= std::fs::metadata(&lock)?.modified()?;
+    if is_current {
+        eprintln!("node_modules up to date");
+        return Ok(());
+    }
+    // Never let a tool download a browser: the tests use Debian's Chromium.
+    let mut npm = Command::new("npm");
+    npm.current_dir(&tests)
+        .env("PLAYWRIGHT_SKIP_BROWSER_DOWNLOAD", "1")
+        .env("PUPPETEER_SKIP_DOWNLOAD", "1")
+        .args(if lock.exists() {
+            ["ci", "--no-audit", "--no-fund"]
+        } else {
+            ["install", "--no-audit", "--no-fund"]
+        });
+    run(&mut npm)
 }
 
 /// Installs what the tests need, skipping whatever is already there.
@@ -149,6 +228,8 @@ fn build_web(root: &Path, release: bool) -> anyhow::Result<()> {
 fn test(root: &Path, extra: &[String]) -> anyhow::Result<()> {
     let started = std::time::Instant::now();
     setup()?;
+    setup_apt()?;
+    setup_npm(root)?;
     step("fmt");
     run(cargo().args(["fmt", "--all", "--check"]))?;
     step("clippy (native)");
