@@ -162,7 +162,7 @@ pub enum ServerFrame {
     /// The whole state (on connect, and after an error).
     State(SessionSnapshot),
     /// A refinement result to accept (send it as a `set_pose`) or ignore.
-    Proposal(Proposal),
+    Proposal(Box<Proposal>),
     /// Something was refused.
     Error(ErrorBody),
 }
