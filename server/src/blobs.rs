@@ -3,6 +3,7 @@
 
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
+use std::time::SystemTime;
 
 use anyhow::Context;
 use futures::future::BoxFuture;
@@ -19,6 +20,11 @@ pub trait BlobStore: Send + Sync + std::fmt::Debug {
     fn delete<'a>(&'a self, key: &'a str) -> BoxFuture<'a, anyhow::Result<()>>;
     /// A local folder for uploads in progress, on the same filesystem where that matters.
     fn staging_dir(&self) -> &Path;
+    /// The keys below `prefix` (a folder such as `scans/`) with their last modification time.
+    fn list<'a>(
+        &'a self,
+        prefix: &'a str,
+    ) -> BoxFuture<'a, anyhow::Result<Vec<(String, SystemTime)>>>;
 }
 
 /// Opens the blob store a URL names: `file://PATH` (relative paths are relative to the working
@@ -136,6 +142,33 @@ impl BlobStore for LocalBlobs {
 
     fn staging_dir(&self) -> &Path {
         &self.staging
+    }
+
+    fn list<'a>(
+        &'a self,
+        prefix: &'a str,
+    ) -> BoxFuture<'a, anyhow::Result<Vec<(String, SystemTime)>>> {
+        Box::pin(async move {
+            let folder = self.path_of(prefix.trim_end_matches('/'))?;
+            let mut entries = match tokio::fs::read_dir(&folder).await {
+                Ok(entries) => entries,
+                Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(Vec::new()),
+                Err(e) => return Err(e).with_context(|| format!("listing blobs {prefix}")),
+            };
+            let mut found = Vec::new();
+            while let Some(entry) = entries.next_entry().await? {
+                let metadata = entry.metadata().await?;
+                // Temporary files of writes in progress start with a dot: not blobs yet.
+                let name = entry.file_name().to_string_lossy().into_owned();
+                if metadata.is_file() && !name.starts_with('.') {
+                    found.push((
+                        format!("{}/{name}", prefix.trim_end_matches('/')),
+                        metadata.modified()?,
+                    ));
+                }
+            }
+            Ok(found)
+        })
     }
 }
 

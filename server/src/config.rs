@@ -23,6 +23,10 @@ pub struct StorageConfig {
     pub database_url: String,
     /// `file://…`.
     pub blobs_url: String,
+    /// A scan blob or staged upload without a database row is garbage once it is this old
+    /// (an upload cut off between storing its blob and committing its row, by a crash). Long
+    /// enough that no upload still in progress, on any replica, is that old.
+    pub orphan_age: Duration,
 }
 
 /// Upload limits.
@@ -136,6 +140,7 @@ impl ServiceConfig {
                 blobs_url: blobs_url
                     .or_else(|| std::env::var("XRCAL_BLOBS_URL").ok())
                     .unwrap_or_else(|| DEFAULT_BLOBS_URL.to_owned()),
+                orphan_age: env_secs("XRCAL_ORPHAN_BLOB_AGE_SECS", 3600.0)?,
             },
             upload: UploadConfig {
                 max_bytes: env_parse("XRCAL_UPLOAD_MAX_BYTES")?.unwrap_or(256 << 20),

@@ -9,6 +9,7 @@ pub mod demo;
 pub mod export;
 pub mod http;
 pub mod ingest;
+pub mod janitor;
 pub mod jobs;
 pub mod mcap_write;
 pub mod metrics;

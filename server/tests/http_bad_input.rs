@@ -197,7 +197,10 @@ async fn bad_requests_are_refused_and_store_nothing(db: &TestDb) -> anyhow::Resu
         if let Some((k, v)) = header {
             request = request.header(k, v);
         }
-        let response = request.send().await.unwrap();
+        let response = request
+            .send()
+            .await
+            .unwrap_or_else(|e| panic!("{name}: no answer: {e:?}"));
         let got = response.status().as_u16();
         let body: Value = response.json().await.unwrap_or(Value::Null);
         assert_eq!(
@@ -212,6 +215,31 @@ async fn bad_requests_are_refused_and_store_nothing(db: &TestDb) -> anyhow::Resu
         assert_eq!(stored(&server).await, baseline, "{name}: nothing stored");
     }
 
+    // A body over the cap sent chunked, without Content-Length: the cap holds while streaming.
+    let chunks: Vec<Result<Vec<u8>, std::io::Error>> =
+        (0..17).map(|_| Ok(vec![0u8; 64 << 10])).collect();
+    let response = server
+        .http
+        .post(format!("{}/api/v1/scans", server.base))
+        .bearer_auth(&car1)
+        .header("content-type", "application/x-mcap")
+        .body(reqwest::Body::wrap_stream(futures::stream::iter(chunks)))
+        .send()
+        .await
+        .unwrap();
+    let got = response.status().as_u16();
+    let body: Value = response.json().await.unwrap_or(Value::Null);
+    assert_eq!(
+        (got, code(&body)),
+        (413, "scan_too_large"),
+        "a chunked body over the cap: {body}"
+    );
+    assert_eq!(
+        stored(&server).await,
+        baseline,
+        "a chunked body over the cap: nothing stored"
+    );
+
     // Another vehicle's token on every job route → 404, like an unknown id.
     let job_routes = [
         ("GET", format!("/api/v1/jobs/{job_id}")),
@@ -222,6 +250,7 @@ async fn bad_requests_are_refused_and_store_nothing(db: &TestDb) -> anyhow::Resu
         ("POST", format!("/api/v1/jobs/{job_id}/claim")),
         ("POST", format!("/api/v1/jobs/{job_id}/release")),
         ("GET", format!("/api/v1/jobs/{job_id}/session")),
+        ("POST", format!("/api/v1/jobs/{job_id}/refine")),
         ("POST", format!("/api/v1/jobs/{job_id}/submit")),
         ("GET", format!("/api/v1/jobs/{job_id}/result")),
         ("GET", format!("/api/v1/jobs/{job_id}/overlay.png")),

@@ -278,6 +278,7 @@ async fn openapi_lists_every_route(db: &TestDb) -> anyhow::Result<()> {
         "/api/v1/jobs/{id}/claim",
         "/api/v1/jobs/{id}/release",
         "/api/v1/jobs/{id}/session",
+        "/api/v1/jobs/{id}/refine",
         "/api/v1/jobs/{id}/submit",
         "/api/v1/jobs/{id}/result",
         "/api/v1/jobs/{id}/overlay.png",
@@ -313,7 +314,127 @@ async fn same_key_twenty_times_concurrently_makes_one_scan(db: &TestDb) -> anyho
     Ok(())
 }
 
+/// `POST /jobs/{id}/refine` queues refinement of the session's pose; the proposal arrives on the
+/// session's WebSocket; accepting it is a pose edit, and submit delivers exactly that.
+async fn refinement_reaches_the_session_as_a_proposal(db: &TestDb) -> anyhow::Result<()> {
+    let server = TestServer::start(db, |_| {}).await;
+    let vehicle = server.token(Role::Vehicle, Some("car-3"), "car 3").await;
+    let alice = server.token(Role::Staff, None, "alice").await;
+    let bob = server.token(Role::Staff, None, "bob").await;
+    let (status, upload) = server
+        .upload(&vehicle, synthetic_scan_bytes(21), None)
+        .await;
+    assert_eq!(status, 201, "{upload}");
+    let job_id = upload["jobs"][0]["job_id"].as_str().unwrap().to_owned();
+    server.wait_meshed(&job_id, &alice).await;
+    let refine_path = format!("/api/v1/jobs/{job_id}/refine");
+
+    // Only the claim holder may ask.
+    let (status, body) = server
+        .post(&refine_path, Some(&alice), "application/json", vec![])
+        .await;
+    assert_eq!(
+        (status, &body["error"]["code"]),
+        (409, &json!("not_holder")),
+        "{body}"
+    );
+    let (status, _) = server
+        .post(
+            &format!("/api/v1/jobs/{job_id}/claim"),
+            Some(&alice),
+            "application/json",
+            vec![],
+        )
+        .await;
+    assert_eq!(status, 200);
+    let (status, body) = server
+        .post(&refine_path, Some(&bob), "application/json", vec![])
+        .await;
+    assert_eq!(
+        (status, &body["error"]["code"]),
+        (409, &json!("not_holder")),
+        "{body}"
+    );
+
+    let mut session = server.session(&job_id, &alice).await;
+    let state = session.next().await;
+    let start = shifted_pose(&state["state"]["camera_from_lidar"], 0.02);
+    session
+        .send(json!({"seq": 1, "edit": {"set_pose": {"camera_from_lidar": start}}}))
+        .await;
+    assert_eq!(session.next().await, json!({"ack": 1}));
+
+    let (status, queued) = server
+        .post(&refine_path, Some(&alice), "application/json", vec![])
+        .await;
+    assert_eq!(status, 202, "{queued}");
+    assert_eq!(
+        queued["initial"], start,
+        "it starts from the session's pose"
+    );
+    let refine_id = queued["refine_id"].as_str().unwrap().to_owned();
+
+    let frame = loop {
+        let frame = session.next().await;
+        if frame.get("proposal").is_some() || frame.get("error").is_some() {
+            break frame;
+        }
+    };
+    let proposal = &frame["proposal"];
+    assert_eq!(proposal["refine_id"], refine_id.as_str(), "{frame}");
+    assert_eq!(proposal["initial"], start);
+    for field in ["cost_initial", "cost_final"] {
+        assert!(
+            proposal[field].as_f64().is_some_and(f64::is_finite),
+            "{frame}"
+        );
+    }
+    let uncertainty = &proposal["uncertainty"];
+    assert!(
+        uncertainty["rotation_deg"]
+            .as_f64()
+            .is_some_and(|r| r >= 0.0)
+            && uncertainty["translation_m"]
+                .as_f64()
+                .is_some_and(|t| t >= 0.0),
+        "{frame}"
+    );
+    let proposed = proposal["camera_from_lidar"].clone();
+    if proposal.get("refused").is_some() {
+        assert_eq!(proposed, start, "a refusal proposes the start: {frame}");
+    }
+
+    // Accepting is a pose edit; submit delivers exactly it.
+    session
+        .send(json!({"seq": 2, "edit": {"set_pose": {"camera_from_lidar": proposed}}}))
+        .await;
+    assert_eq!(session.next().await, json!({"ack": 2}));
+    session.close().await;
+    // A reconnect does not offer the proposal again: it was answered by an edit.
+    let mut session = server.session(&job_id, &alice).await;
+    assert_eq!(session.next().await["state"]["last_seq"], 2);
+    if let Ok(frame) = tokio::time::timeout(Duration::from_millis(1500), session.next()).await {
+        panic!("an answered proposal was offered again: {frame}");
+    }
+    session.close().await;
+    let (status, _) = server
+        .post(
+            &format!("/api/v1/jobs/{job_id}/submit"),
+            Some(&alice),
+            "application/json",
+            vec![],
+        )
+        .await;
+    assert_eq!(status, 200);
+    let (status, result) = server
+        .get_json(&format!("/api/v1/jobs/{job_id}/result"), Some(&vehicle))
+        .await;
+    assert_eq!((status, &result["camera_from_lidar"]), (200, &proposed));
+    Ok(())
+}
+
 backend_tests!(
+    refinement_reaches_the_session_as_a_proposal,
     full_flow,
     openapi_lists_every_route,
     same_key_twenty_times_concurrently_makes_one_scan

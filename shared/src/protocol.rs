@@ -151,6 +151,20 @@ pub struct Proposal {
     pub cost_final: f64,
     /// Estimated uncertainty of the refined pose.
     pub uncertainty: Uncertainty,
+    /// Why the refinement declined to move (the scene does not constrain a direction, too few
+    /// edges in view, …); `camera_from_lidar` is then the start.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub refused: Option<String>,
+}
+
+/// The answer to `POST /jobs/{id}/refine`: the refinement is queued; its [`Proposal`] arrives
+/// in the session.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RefineQueued {
+    /// Identifies the request; the proposal carries it.
+    pub refine_id: String,
+    /// The session's pose the refinement starts from.
+    pub initial: PoseMatrix,
 }
 
 /// Server → client frame.

@@ -10,9 +10,11 @@ use crate::ingest::{IngestError, decode_mcap};
 use xrcal_shared::scan::{Scan, ScanLimits};
 
 mod admin;
+pub mod eval;
 mod export;
 mod inspect;
 mod mesh;
+mod refine;
 pub mod serve;
 mod synth;
 mod upload;
@@ -31,6 +33,10 @@ enum Command {
     Inspect(inspect::InspectArgs),
     /// Meshes the scan's point cloud (the paper's §3.1).
     Mesh(mesh::MeshArgs),
+    /// Refines a camera's extrinsic automatically from the scan's guess or a given pose.
+    Refine(refine::RefineArgs),
+    /// Runs the accuracy study on every `scan.mcap` + `truth.json` below a folder.
+    Eval(eval::EvalArgs),
     /// Writes a synthetic scan of a procedural street with known truth.
     Synth(synth::SynthArgs),
     /// Runs the service.
@@ -48,6 +54,8 @@ pub fn run(cli: Cli) -> ExitCode {
     let result = match cli.command {
         Command::Inspect(args) => inspect::run(&args),
         Command::Mesh(args) => mesh::run(&args),
+        Command::Refine(args) => refine::run(&args),
+        Command::Eval(args) => eval::run(&args),
         Command::Synth(args) => synth::run(&args),
         Command::Serve(args) => serve::run(&args),
         Command::Admin(args) => admin::run(&args),

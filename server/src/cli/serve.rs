@@ -87,6 +87,11 @@ async fn serve(args: &ServeArgs) -> anyhow::Result<()> {
     let config = ServiceConfig::from_env(args.listen, args.database.clone(), args.blobs.clone())?;
     let listen = config.http.listen;
     let state = build_state(config).await?;
+    // Before serving: nothing of this process is in flight yet.
+    crate::janitor::sweep(&state)
+        .await
+        .context("removing what interrupted uploads left")?;
+    crate::janitor::spawn_periodic(state.clone());
     state.notifier.spawn_database_listener(state.store.clone());
     crate::jobs::spawn_workers(&state);
     let listener = tokio::net::TcpListener::bind(listen)

@@ -29,6 +29,7 @@ pub mod extract;
 mod health;
 mod jobs;
 mod overlay;
+mod refine;
 mod result;
 pub mod session;
 mod submit;
@@ -97,6 +98,7 @@ fn api_routes() -> (Router<AppState>, utoipa::openapi::OpenApi) {
         .routes(routes!(claims::claim))
         .routes(routes!(claims::release))
         .routes(routes!(session::session))
+        .routes(routes!(refine::refine))
         .routes(routes!(submit::submit))
         .routes(routes!(result::get_result))
         .routes(routes!(overlay::get_overlay))

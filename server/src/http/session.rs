@@ -2,7 +2,7 @@
 //! `ack`; on connect the current state is sent, so a client that reconnects resends only edits
 //! after `last_seq`.
 
-use std::time::Instant;
+use std::time::{Duration, Instant};
 
 use axum::extract::State;
 use axum::extract::ws::{
@@ -12,14 +12,14 @@ use axum::http::StatusCode;
 use axum::response::Response;
 use futures::{Sink, SinkExt, Stream, StreamExt};
 use xrcal_shared::pose::PoseMatrix;
-use xrcal_shared::protocol::{ClientFrame, Edit, ErrorBody, ServerFrame, SessionModel};
+use xrcal_shared::protocol::{ClientFrame, Edit, ErrorBody, Proposal, ServerFrame, SessionModel};
 
 use super::error::{ApiResult, AppError};
 use super::extract::ApiPath;
 use super::jobs::job_for_role;
 use super::{AppState, millis, now_ms};
 use crate::auth::Principal;
-use crate::storage::{AppendEdit, JobRecord, Role};
+use crate::storage::{AppendEdit, JobRecord, RefinementState, Role};
 
 /// The subprotocol the browser client offers next to its `bearer.<token>`.
 pub const SUBPROTOCOL: &str = "xrcal";
@@ -105,6 +105,52 @@ fn error_frame(code: &str, message: impl Into<String>) -> ServerFrame {
     })
 }
 
+/// How often a session looks for a finished refinement when no notification came (one missed
+/// across processes while the database listener reconnected).
+const PROPOSAL_POLL: Duration = Duration::from_secs(5);
+
+/// Sends each finished refinement of the job to the session once: a proposal, or an error frame
+/// when it could not run.
+#[derive(Debug, Default)]
+struct ProposalFeed {
+    last_sent: Option<String>,
+}
+
+impl ProposalFeed {
+    async fn push_new<S>(
+        &mut self,
+        socket: &mut S,
+        state: &AppState,
+        job_id: &str,
+    ) -> anyhow::Result<()>
+    where
+        S: Sink<Message, Error = axum::Error> + Unpin,
+    {
+        let Some(row) = state.store.pending_refinement(job_id).await? else {
+            return Ok(());
+        };
+        if self.last_sent.as_deref() == Some(row.refine_id.as_str()) {
+            return Ok(());
+        }
+        let frame = match (row.state, &row.proposal_json) {
+            (RefinementState::Done, Some(json)) => {
+                ServerFrame::Proposal(Box::new(serde_json::from_str::<Proposal>(json)?))
+            }
+            _ => error_frame(
+                "refine_failed",
+                format!(
+                    "refinement {} did not run: {}; ask again, or go on by hand",
+                    row.refine_id,
+                    row.error.as_deref().unwrap_or("unknown error")
+                ),
+            ),
+        };
+        socket.send(text(&frame)?).await?;
+        self.last_sent = Some(row.refine_id);
+        Ok(())
+    }
+}
+
 /// The session loop, generic over the socket so tests can drive it with channels.
 pub(crate) async fn run_session<S>(
     mut socket: S,
@@ -116,12 +162,38 @@ pub(crate) async fn run_session<S>(
 where
     S: Stream<Item = Result<Message, axum::Error>> + Sink<Message, Error = axum::Error> + Unpin,
 {
+    // Subscribe before the first look, so a proposal finished in between is not missed.
+    let mut changes = state.notifier.subscribe_jobs();
     socket
         .send(text(&ServerFrame::State(model.snapshot()))?)
         .await?;
+    let mut proposals = ProposalFeed::default();
+    proposals.push_new(&mut socket, &state, &job_id).await?;
+    let mut proposal_poll = tokio::time::interval(PROPOSAL_POLL);
+    proposal_poll.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
     let lease_ms = millis(state.config.session.claim_lease);
     let mut last_renewal = Instant::now();
-    while let Some(message) = socket.next().await {
+    loop {
+        let message = tokio::select! {
+            message = socket.next() => message,
+            change = changes.recv() => {
+                let is_ours = match change {
+                    Ok(id) => id == job_id || id == "*",
+                    Err(tokio::sync::broadcast::error::RecvError::Lagged(_)) => true,
+                    // The notifier lives as long as the state this loop holds.
+                    Err(tokio::sync::broadcast::error::RecvError::Closed) => false,
+                };
+                if is_ours {
+                    proposals.push_new(&mut socket, &state, &job_id).await?;
+                }
+                continue;
+            }
+            _ = proposal_poll.tick() => {
+                proposals.push_new(&mut socket, &state, &job_id).await?;
+                continue;
+            }
+        };
+        let Some(message) = message else { break };
         let body = match message? {
             Message::Text(body) => body,
             Message::Close(_) => break,

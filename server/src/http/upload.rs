@@ -193,6 +193,29 @@ fn expected_sha256(headers: &HeaderMap) -> Result<Option<Vec<u8>>, AppError> {
 }
 
 /// Streams a request body to a staging file, hashing it and enforcing the size cap.
+/// Reads and discards a body the answer does not need (a replay, a refusal): a client still
+/// sending gets the answer, not a reset connection. Stops after `max_bytes` or
+/// [`DRAIN_TIMEOUT`] (hyper then closes the connection), so it never reads more than allowed.
+async fn drain_body(body: Body, max_bytes: u64) {
+    drain_body_stream(&mut body.into_data_stream(), max_bytes).await;
+}
+
+/// How long a drain may take.
+const DRAIN_TIMEOUT: std::time::Duration = std::time::Duration::from_secs(10);
+
+async fn drain_body_stream(stream: &mut axum::body::BodyDataStream, max_bytes: u64) {
+    let drain = async {
+        let mut read: u64 = 0;
+        while let Some(Ok(chunk)) = stream.next().await {
+            read = read.saturating_add(chunk.len() as u64);
+            if read > max_bytes {
+                break;
+            }
+        }
+    };
+    let _drained_or_timed_out = tokio::time::timeout(DRAIN_TIMEOUT, drain).await;
+}
+
 async fn stage_body(state: &AppState, body: Body) -> ApiResult<StagedScan> {
     let limit = state.config.upload.max_bytes;
     let path = state
@@ -217,6 +240,8 @@ async fn stage_body(state: &AppState, body: Body) -> ApiResult<StagedScan> {
             })?;
             size_bytes += chunk.len() as u64;
             if size_bytes > limit {
+                // Nothing more is stored; read a little further so the client gets the answer.
+                drain_body_stream(&mut stream, REFUSED_DRAIN_BYTES).await;
                 return Err(AppError::new(
                     StatusCode::PAYLOAD_TOO_LARGE,
                     "scan_too_large",
@@ -280,10 +305,65 @@ fn hex_to_bytes(hex: &str) -> Vec<u8> {
 )]
 pub async fn post_scan(
     State(state): State<AppState>,
-    principal: Principal,
+    principal: Result<Principal, AppError>,
     headers: HeaderMap,
     body: Body,
 ) -> ApiResult<Response> {
+    let (vehicle_id, idempotency_key, expected) = match admit(&state, principal, &headers).await {
+        Ok(Admitted::New {
+            vehicle_id,
+            idempotency_key,
+            expected_sha256,
+        }) => (vehicle_id, idempotency_key, expected_sha256),
+        Ok(Admitted::Replay(previous)) => {
+            drain_body(body, state.config.upload.max_bytes).await;
+            return Ok(created(&previous, true));
+        }
+        Err(refused) => {
+            drain_body(body, REFUSED_DRAIN_BYTES).await;
+            return Err(refused);
+        }
+    };
+    let staged = stage_body(&state, body).await?;
+    if let Some(expected) = expected
+        && hex_to_bytes(&staged.sha256_hex) != expected
+    {
+        remove_quietly(&staged.path);
+        return Err(AppError::bad_request(
+            "digest_mismatch",
+            "the body's SHA-256 does not match Content-Digest; the upload was damaged, send it again",
+        ));
+    }
+    let (response, was_created) =
+        commit_scan(&state, &vehicle_id, idempotency_key.as_deref(), staged).await?;
+    Ok(created(&response, !was_created))
+}
+
+/// What the checks before reading the body decided.
+enum Admitted {
+    /// Read and store the body.
+    New {
+        vehicle_id: String,
+        idempotency_key: Option<String>,
+        expected_sha256: Option<Vec<u8>>,
+    },
+    /// A repeat of a stored upload: its first answer.
+    Replay(UploadResponse),
+}
+
+/// A refused upload's body is read (and dropped) up to this many bytes before the answer, so
+/// a client still sending gets the answer and not a reset connection; beyond it the connection
+/// is closed (a client that sends more than this without `Expect: 100-continue` may see a reset).
+const REFUSED_DRAIN_BYTES: u64 = 8 << 20;
+
+/// The checks that need no body: token, role, media type, idempotency key (a replay), size
+/// announced, rate limit, digest header.
+async fn admit(
+    state: &AppState,
+    principal: Result<Principal, AppError>,
+    headers: &HeaderMap,
+) -> ApiResult<Admitted> {
+    let principal = principal?;
     require_role(
         &principal,
         &[Role::Vehicle],
@@ -330,7 +410,7 @@ pub async fn post_scan(
     if let Some(key) = &idempotency_key
         && let Some(previous) = state.store.find_upload(&vehicle_id, key).await?
     {
-        return Ok(created(&previous, true));
+        return Ok(Admitted::Replay(previous));
     }
     if let Some(length) = headers
         .get(header::CONTENT_LENGTH)
@@ -350,20 +430,12 @@ pub async fn post_scan(
         .upload_limiter
         .try_take(&principal.token_id)
         .map_err(AppError::rate_limited)?;
-    let expected = expected_sha256(&headers)?;
-    let staged = stage_body(&state, body).await?;
-    if let Some(expected) = expected
-        && hex_to_bytes(&staged.sha256_hex) != expected
-    {
-        remove_quietly(&staged.path);
-        return Err(AppError::bad_request(
-            "digest_mismatch",
-            "the body's SHA-256 does not match Content-Digest; the upload was damaged, send it again",
-        ));
-    }
-    let (response, was_created) =
-        commit_scan(&state, &vehicle_id, idempotency_key.as_deref(), staged).await?;
-    Ok(created(&response, !was_created))
+    let expected = expected_sha256(headers)?;
+    Ok(Admitted::New {
+        vehicle_id,
+        idempotency_key,
+        expected_sha256: expected,
+    })
 }
 
 fn created(response: &UploadResponse, is_replay: bool) -> Response {

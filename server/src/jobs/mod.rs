@@ -8,9 +8,9 @@ use crate::http::{AppState, millis, now_ms};
 use crate::storage::{WorkFailure, WorkItem};
 
 pub mod mesh;
+pub mod refine;
 
-/// The kinds of work.
-pub const KIND_MESH: &str = "mesh";
+pub use crate::storage::{KIND_MESH, KIND_REFINE};
 
 /// Longest sleep between queue checks when nothing wakes the worker (a missed notification
 /// costs at most this).
@@ -101,16 +101,8 @@ async fn run_item(state: &AppState, worker_id: &str, item: WorkItem) {
             .store
             .fail_work(item.id, worker_id, &message, None)
             .await
-            && item.kind == KIND_MESH
         {
-            if let Err(e) = state
-                .store
-                .fail_scan_jobs(&item.subject, &message, now_ms())
-                .await
-            {
-                tracing::warn!(error = format!("{e:#}"), "marking jobs failed failed");
-            }
-            notify_scan_jobs(state, &item.subject).await;
+            gave_up(state, &item, &message).await;
         }
         return;
     }
@@ -118,6 +110,7 @@ async fn run_item(state: &AppState, worker_id: &str, item: WorkItem) {
     let _entered = span.enter();
     let outcome = match item.kind.as_str() {
         KIND_MESH => mesh::run(state, &item).await,
+        KIND_REFINE => refine::run(state, &item).await,
         other => Err(WorkError::Permanent(anyhow::anyhow!(
             "unknown work kind '{other}'"
         ))),
@@ -151,17 +144,7 @@ async fn run_item(state: &AppState, worker_id: &str, item: WorkItem) {
                 .fail_work(item.id, worker_id, &message, retry_at)
                 .await
             {
-                Ok(WorkFailure::GaveUp) => {
-                    if item.kind == KIND_MESH
-                        && let Err(e) = state
-                            .store
-                            .fail_scan_jobs(&item.subject, &message, now_ms())
-                            .await
-                    {
-                        tracing::warn!(error = format!("{e:#}"), "marking jobs failed failed");
-                    }
-                    notify_scan_jobs(state, &item.subject).await;
-                }
+                Ok(WorkFailure::GaveUp) => gave_up(state, &item, &message).await,
                 Ok(WorkFailure::Retrying) => {}
                 Ok(WorkFailure::LeaseLost) => tracing::warn!("another worker took the item over"),
                 Err(e) => {
@@ -169,6 +152,25 @@ async fn run_item(state: &AppState, worker_id: &str, item: WorkItem) {
                 }
             }
         }
+    }
+}
+
+/// The last attempt of `item` failed: record it where people look (the jobs of a scan that
+/// cannot be meshed; the session that asked for a refinement).
+async fn gave_up(state: &AppState, item: &WorkItem, message: &str) {
+    match item.kind.as_str() {
+        KIND_MESH => {
+            if let Err(e) = state
+                .store
+                .fail_scan_jobs(&item.subject, message, now_ms())
+                .await
+            {
+                tracing::warn!(error = format!("{e:#}"), "marking jobs failed failed");
+            }
+            notify_scan_jobs(state, &item.subject).await;
+        }
+        KIND_REFINE => refine::fail(state, &item.subject, message).await,
+        _ => {}
     }
 }
 

@@ -1,3 +1,4 @@
 //! Server-side pictures.
 
+pub mod gpu;
 pub mod overlay;

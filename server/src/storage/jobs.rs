@@ -243,7 +243,7 @@ impl Store {
     ) -> anyhow::Result<()> {
         let vertices = to_i64(mesh.vertices, "vertex count")?;
         let triangles = to_i64(mesh.triangles, "triangle count")?;
-        let mut tx = self.begin_write().await?;
+        let (_write_gate, mut tx) = self.begin_write().await?;
         let rows = sqlx::query(
             "UPDATE jobs SET status = $1, updated_at = $2, mesh_vertices = $3, \
              mesh_triangles = $4 WHERE scan_id = $5 AND status IN ($6, $7) RETURNING job_id",
@@ -308,7 +308,7 @@ impl Store {
         for status in from {
             query = query.bind(status.as_str());
         }
-        let mut tx = self.begin_write().await?;
+        let (_write_gate, mut tx) = self.begin_write().await?;
         let rows = query
             .fetch_all(&mut *tx)
             .await
@@ -452,7 +452,7 @@ impl Store {
         now_ms: i64,
         lease_ms: i64,
     ) -> anyhow::Result<ClaimOutcome> {
-        let mut tx = self.begin_write().await?;
+        let (_write_gate, mut tx) = self.begin_write().await?;
         let Some(claim) = self.read_claim(&mut tx, job_id).await? else {
             return Ok(ClaimOutcome::NotFound);
         };
@@ -547,7 +547,7 @@ impl Store {
         token_id: &str,
         now_ms: i64,
     ) -> anyhow::Result<bool> {
-        let mut tx = self.begin_write().await?;
+        let (_write_gate, mut tx) = self.begin_write().await?;
         let done = sqlx::query(
             "UPDATE jobs SET status = $1, claimed_by = NULL, claimed_by_name = NULL, \
              claim_expires_at = NULL, updated_at = $2 \
@@ -583,7 +583,7 @@ impl Store {
         result: &JobResult,
         now_ms: i64,
     ) -> anyhow::Result<SubmitOutcome> {
-        let mut tx = self.begin_write().await?;
+        let (_write_gate, mut tx) = self.begin_write().await?;
         let Some(claim) = self.read_claim(&mut tx, job_id).await? else {
             return Ok(SubmitOutcome::NotFound);
         };

@@ -19,6 +19,7 @@
 
 mod jobs;
 mod notify;
+mod refinements;
 mod scans;
 mod sessions;
 mod work;
@@ -32,6 +33,7 @@ use serde::{Deserialize, Serialize};
 use sqlx::any::{AnyPoolOptions, AnyRow};
 use sqlx::migrate::Migrator;
 use sqlx::{Any, AnyPool, Executor as _, Row as _, Transaction};
+use tokio::sync::{OwnedSemaphorePermit, Semaphore};
 use xrcal_shared::protocol::{
     JobResult, JobStatus, JobView, MeshCounts, StatusChange, UploadResponse,
 };
@@ -101,6 +103,8 @@ pub struct Store {
     backend: Backend,
     /// The URL connected to, kept for [`Store::subscribe`], which needs its own connection.
     url: Arc<str>,
+    /// Admits write transactions (see [`Store::begin_write`]).
+    write_gate: Arc<Semaphore>,
 }
 
 impl fmt::Debug for Store {
@@ -128,11 +132,13 @@ impl Store {
             Backend::Sqlite => prepare_sqlite_url(url)?,
             Backend::Postgres => url.to_owned(),
         };
-        let options = match backend {
-            // Readers run in parallel under WAL; writers queue anyway, so a few connections do.
-            Backend::Sqlite => AnyPoolOptions::new().max_connections(8),
-            Backend::Postgres => AnyPoolOptions::new().max_connections(16),
+        // Readers run in parallel under WAL; SQLite writers queue anyway, so a few connections
+        // do. Writers get fewer places than there are connections: reads always find one.
+        let (connections, writers) = match backend {
+            Backend::Sqlite => (8, 1),
+            Backend::Postgres => (16, 12),
         };
+        let options = AnyPoolOptions::new().max_connections(connections);
         let pool = options
             .after_connect(move |conn, _meta| {
                 Box::pin(async move {
@@ -163,6 +169,7 @@ impl Store {
             pool,
             backend,
             url: url.into(),
+            write_gate: Arc::new(Semaphore::new(writers)),
         })
     }
 
@@ -182,15 +189,24 @@ impl Store {
         self.pool.close().await;
     }
 
-    /// Starts a transaction that will write. On SQLite `BEGIN IMMEDIATE` takes the write lock
-    /// at once (waiting up to `busy_timeout`): a deferred transaction that reads first and then
-    /// writes could fail with `SQLITE_BUSY` when another writer got in between.
-    async fn begin_write(&self) -> anyhow::Result<Transaction<'static, Any>> {
+    /// Starts a transaction that will write, after taking a place at the write gate (hold the
+    /// returned permit until the transaction ends). The gate keeps waiting writers from holding
+    /// every pooled connection, so reads (`GET /jobs/{id}`) never queue behind a burst of
+    /// uploads. On SQLite (one writer anyway) it admits one; `BEGIN IMMEDIATE` then takes the
+    /// write lock at once: a deferred transaction that reads first and then writes could fail
+    /// with `SQLITE_BUSY` when another writer got in between.
+    async fn begin_write(
+        &self,
+    ) -> anyhow::Result<(OwnedSemaphorePermit, Transaction<'static, Any>)> {
+        let permit = Arc::clone(&self.write_gate)
+            .acquire_owned()
+            .await
+            .context("the store is closed")?;
         let tx = match self.backend {
             Backend::Sqlite => self.pool.begin_with("BEGIN IMMEDIATE").await,
             Backend::Postgres => self.pool.begin().await,
         };
-        tx.context("starting a write transaction")
+        Ok((permit, tx.context("starting a write transaction")?))
     }
 
     /// Starts a read-only transaction that sees one consistent snapshot (a job and its history
@@ -465,6 +481,67 @@ pub enum StoreError {
     #[error(transparent)]
     Other(#[from] anyhow::Error),
 }
+
+/// Where a refinement request is.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum RefinementState {
+    /// Waiting for (or running on) a worker.
+    Queued,
+    /// A proposal is there (possibly a refusal that proposes the start).
+    Done,
+    /// It could not run (the scan did not decode, the attempts ran out).
+    Failed,
+}
+
+impl RefinementState {
+    /// The stored name.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            RefinementState::Queued => "queued",
+            RefinementState::Done => "done",
+            RefinementState::Failed => "failed",
+        }
+    }
+
+    /// The state of a stored name.
+    pub fn parse(name: &str) -> Option<Self> {
+        [
+            RefinementState::Queued,
+            RefinementState::Done,
+            RefinementState::Failed,
+        ]
+        .into_iter()
+        .find(|s| s.as_str() == name)
+    }
+}
+
+/// A stored refinement request.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct RefinementRecord {
+    /// Its id (`ref_…`).
+    pub refine_id: String,
+    /// The job whose session asked.
+    pub job_id: String,
+    /// The token that asked.
+    pub token_id: String,
+    /// Where it is.
+    pub state: RefinementState,
+    /// The start pose and anchors (JSON).
+    pub request_json: String,
+    /// The `Proposal` (JSON) once done.
+    pub proposal_json: Option<String>,
+    /// Why it failed.
+    pub error: Option<String>,
+    /// When it was asked for (ms).
+    pub created_at_ms: i64,
+    /// When it finished (ms).
+    pub finished_at_ms: Option<i64>,
+}
+
+/// Work kind: meshing a scan (subject: its `scan_id`).
+pub const KIND_MESH: &str = "mesh";
+/// Work kind: refining a session's pose (subject: the `refine_id`).
+pub const KIND_REFINE: &str = "refine";
 
 /// A claimed item of background work.
 #[derive(Debug, Clone, PartialEq, Eq)]

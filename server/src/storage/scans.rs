@@ -9,7 +9,7 @@ use super::{
 };
 
 /// Attempts allowed for meshing a scan.
-const MESH_MAX_ATTEMPTS: i64 = 5;
+const MESH_MAX_ATTEMPTS: i32 = 5;
 
 impl Store {
     /// Stores a token. Fails when the id or the hash exists.
@@ -76,7 +76,7 @@ impl Store {
         let response_json =
             serde_json::to_string(&response).context("serializing the upload response")?;
 
-        let mut tx = self.begin_write().await?;
+        let (_write_gate, mut tx) = self.begin_write().await?;
         let inserted = sqlx::query(
             "INSERT INTO scans (scan_id, vehicle_id, idempotency_key, blob_key, size_bytes, \
              sha256_hex, lidar_frame, points, created_at, response_json) \
@@ -133,18 +133,16 @@ impl Store {
             )
             .await?;
         }
-        sqlx::query(
-            "INSERT INTO work (kind, subject, payload, priority, state, attempts, max_attempts, \
-             run_after, created_at, updated_at) \
-             VALUES ('mesh', $1, '{}', 0, 'queued', 0, $2, $3, $3, $3)",
+        self.insert_work(
+            &mut tx,
+            super::KIND_MESH,
+            &s.scan_id,
+            "{}",
+            0,
+            MESH_MAX_ATTEMPTS,
+            s.created_at_ms,
         )
-        .bind(&s.scan_id)
-        .bind(MESH_MAX_ATTEMPTS)
-        .bind(s.created_at_ms)
-        .execute(&mut *tx)
-        .await
-        .with_context(|| format!("queueing meshing of scan {}", s.scan_id))?;
-        self.notify_work(&mut tx).await?;
+        .await?;
         tx.commit()
             .await
             .with_context(|| format!("committing scan {}", s.scan_id))?;
@@ -213,6 +211,16 @@ impl Store {
             lidar_frame: column(&row, "lidar_frame")?,
             points: column(&row, "points")?,
         }))
+    }
+
+    /// Whether a scan row refers to the blob `blob_key`.
+    pub async fn scan_blob_is_referenced(&self, blob_key: &str) -> anyhow::Result<bool> {
+        let found: Option<i64> = sqlx::query_scalar("SELECT 1 FROM scans WHERE blob_key = $1")
+            .bind(blob_key)
+            .fetch_optional(&self.pool)
+            .await
+            .with_context(|| format!("looking up the scan of blob {blob_key}"))?;
+        Ok(found.is_some())
     }
 
     /// Number of stored scans.

@@ -37,7 +37,7 @@ impl Store {
         now_ms: i64,
     ) -> anyhow::Result<AppendEdit> {
         let seq_i64 = to_i64(seq, "edit seq")?;
-        let mut tx = self.begin_write().await?;
+        let (_write_gate, mut tx) = self.begin_write().await?;
         // The job row is locked first (PostgreSQL), which also serialises appends to one
         // session: the claim cannot change, and no other append can slip in, before commit.
         let claim = self.read_claim(&mut tx, job_id).await?;

@@ -6,7 +6,7 @@
 use std::collections::HashMap;
 
 use anyhow::Context as _;
-use sqlx::AssertSqlSafe;
+use sqlx::{AnyConnection, AssertSqlSafe};
 
 use super::{Backend, Store, WorkFailure, WorkItem, WorkState, column};
 
@@ -144,7 +144,37 @@ impl Store {
         max_attempts: i32,
         now_ms: i64,
     ) -> anyhow::Result<i64> {
-        let mut tx = self.begin_write().await?;
+        let (_write_gate, mut tx) = self.begin_write().await?;
+        let id = self
+            .insert_work(
+                &mut tx,
+                kind,
+                subject,
+                payload,
+                priority,
+                max_attempts,
+                now_ms,
+            )
+            .await?;
+        tx.commit()
+            .await
+            .with_context(|| format!("committing {kind} work for {subject}"))?;
+        Ok(id)
+    }
+
+    /// Inserts a queued item, runnable at once, in the caller's transaction, and wakes the
+    /// workers when it commits. Returns its id.
+    #[allow(clippy::too_many_arguments)] // the columns of one row
+    pub(super) async fn insert_work(
+        &self,
+        conn: &mut AnyConnection,
+        kind: &str,
+        subject: &str,
+        payload: &str,
+        priority: i32,
+        max_attempts: i32,
+        now_ms: i64,
+    ) -> anyhow::Result<i64> {
         let id: i64 = sqlx::query_scalar(
             "INSERT INTO work (kind, subject, payload, priority, state, attempts, max_attempts, \
              run_after, created_at, updated_at) \
@@ -156,13 +186,10 @@ impl Store {
         .bind(i64::from(priority))
         .bind(i64::from(max_attempts))
         .bind(now_ms)
-        .fetch_one(&mut *tx)
+        .fetch_one(&mut *conn)
         .await
         .with_context(|| format!("queueing {kind} work for {subject}"))?;
-        self.notify_work(&mut tx).await?;
-        tx.commit()
-            .await
-            .with_context(|| format!("committing {kind} work for {subject}"))?;
+        self.notify_work(conn).await?;
         Ok(id)
     }
 

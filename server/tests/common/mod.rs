@@ -3,6 +3,7 @@
 
 use std::path::{Path, PathBuf};
 
+pub mod child;
 pub mod db;
 pub mod server;
 
@@ -23,28 +24,9 @@ pub fn shared_data_dir() -> Option<PathBuf> {
     }
 }
 
-/// Every `scan.mcap` with a `truth.json` beside it, below `dir`, sorted.
-pub fn scans_below(dir: &Path) -> Vec<PathBuf> {
-    let mut found = Vec::new();
-    let mut stack = vec![dir.to_path_buf()];
-    while let Some(d) = stack.pop() {
-        let Ok(entries) = std::fs::read_dir(&d) else {
-            continue;
-        };
-        for entry in entries.flatten() {
-            let path = entry.path();
-            if path.is_dir() {
-                stack.push(path);
-            } else if path.file_name().is_some_and(|n| n == "scan.mcap")
-                && path.with_file_name("truth.json").is_file()
-            {
-                found.push(path);
-            }
-        }
-    }
-    found.sort();
-    found
-}
+// Not every test binary walks the data folder.
+#[allow(unused_imports)]
+pub use xrcal_server::cli::eval::scans_below;
 
 /// A fresh temporary directory under the target dir (never the working directory).
 pub fn temp_dir(name: &str) -> PathBuf {

@@ -5,7 +5,7 @@
 use glam::{DQuat, DVec2, DVec3};
 
 use super::AnchorError;
-use super::linalg::{align_two_directions, rotation_between};
+use super::geometry::{align_two_directions, rotation_between};
 use crate::pose::RigidTransform;
 
 /// One anchor: the camera centre stays where it was asked to be; the orientation is the asked one

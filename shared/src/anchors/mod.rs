@@ -39,7 +39,7 @@
 //! [`AnchorSolution`] have been used once: it runs every frame in the browser at 90 Hz.
 
 mod constrained;
-mod linalg;
+mod geometry;
 mod p3p;
 mod pnp;
 mod refine;
@@ -483,7 +483,7 @@ fn check_distinct(anchors: &[PreparedAnchor], params: &AnchorParams) -> Result<(
                     separation_m,
                 });
             }
-            let angle_rad = linalg::angle_between(first.ray_in_camera, second.ray_in_camera);
+            let angle_rad = geometry::angle_between(first.ray_in_camera, second.ray_in_camera);
             let are_rays_apart = angle_rad >= params.min_ray_angle_rad;
             if !are_rays_apart {
                 return Err(AnchorError::CoincidentRays {

@@ -13,7 +13,7 @@
 
 use glam::{DMat3, DQuat, DVec3};
 
-use super::linalg::{align_two_directions, real_cubic_root};
+use super::geometry::{align_two_directions, real_cubic_root};
 use crate::pose::RigidTransform;
 
 /// At most this many poses solve a P3P problem.

@@ -4,7 +4,7 @@
 use glam::{DMat3, DVec3};
 
 use super::constrained::solve_two_anchors;
-use super::linalg::angle_between;
+use super::geometry::angle_between;
 use super::p3p::{MAX_P3P_SOLUTIONS, solve_p3p};
 use super::refine::{Loss, Prior, Problem, anchor_residual_px};
 use super::{AnchorError, AnchorParams, PreparedAnchor};

@@ -17,11 +17,10 @@
 
 use glam::{DMat3, DQuat, DVec3};
 
-use super::linalg::{
-    Sym6, angle_between, min_eigenvalue_lower_bound, rotation_vector, solve_spd6, symmetric_eigen6,
-};
+use super::geometry::{angle_between, rotation_vector};
 use super::{AnchorError, AnchorParams, PreparedAnchor};
 use crate::camera::CameraModel;
+use crate::linalg::{Mat6, min_eigenvalue_lower_bound, solve_spd, symmetric_eigen};
 use crate::pose::RigidTransform;
 
 /// Outer steps towards the asked pose along free directions, each followed by a re-solve.
@@ -137,7 +136,7 @@ fn angular_residual_px(
 
 /// Normal equations at one pose.
 struct Linearization {
-    hessian: Sym6,
+    hessian: Mat6,
     gradient: [f64; 6],
     cost: f64,
 }
@@ -183,7 +182,7 @@ impl Problem<'_> {
     fn free_step(
         &self,
         camera_from_lidar: &RigidTransform,
-        hessian: &Sym6,
+        hessian: &Mat6,
         curvature_limit: f64,
     ) -> Option<[f64; 6]> {
         // Usually every direction is determined, and a bound says so without the eigenvectors.
@@ -192,7 +191,7 @@ impl Problem<'_> {
         if is_clearly_determined {
             return None;
         }
-        let (eigenvalues, eigenvectors) = symmetric_eigen6(hessian);
+        let (eigenvalues, eigenvectors) = symmetric_eigen(hessian);
         if eigenvalues.iter().all(|value| *value >= curvature_limit) {
             return None;
         }
@@ -322,7 +321,7 @@ impl Problem<'_> {
                 row[k] += damping.max(floor);
             }
             let negative_gradient = linearization.gradient.map(|g| -g);
-            let Some(step) = solve_spd6(&damped, &negative_gradient) else {
+            let Some(step) = solve_spd(&damped, &negative_gradient) else {
                 damping = (damping * 10.0).max(1e-9 * scale);
                 continue;
             };
@@ -357,7 +356,7 @@ impl Problem<'_> {
     clippy::needless_range_loop,
     reason = "index notation reads as the textbook algorithm"
 )]
-fn mirror_lower_triangle(m: &mut Sym6) {
+fn mirror_lower_triangle(m: &mut Mat6) {
     for a in 0..6 {
         for b in (a + 1)..6 {
             m[a][b] = m[b][a];

@@ -6,9 +6,10 @@ use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
 use super::constrained::nearest_centre_seeing_chord;
-use super::linalg::{angle_between, solve_spd6};
+use super::geometry::angle_between;
 use super::*;
 use crate::camera::Distortion;
+use crate::linalg::solve_spd;
 
 /// The four camera models, with the coefficients the camera tests take from OpenCV.
 fn cameras() -> [(&'static str, CameraModel); 4] {
@@ -605,7 +606,7 @@ fn unabsorbable_px(
             }
         }
     }
-    let x = solve_spd6(&normal, &rhs).unwrap();
+    let x = solve_spd(&normal, &rhs).unwrap();
     jacobian
         .iter()
         .zip(&delta)

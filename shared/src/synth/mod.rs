@@ -136,14 +136,14 @@ fn rotation_from_ypr_deg(yaw_deg: f64, pitch_deg: f64, roll_deg: f64) -> DQuat {
 }
 
 /// A standard normal sample (Box–Muller).
-fn standard_normal(rng: &mut ChaCha8Rng) -> f64 {
+pub(crate) fn standard_normal(rng: &mut ChaCha8Rng) -> f64 {
     let u1: f64 = rng.random_range(f64::MIN_POSITIVE..1.0);
     let u2: f64 = rng.random_range(0.0..1.0);
     (-2.0 * u1.ln()).sqrt() * (core::f64::consts::TAU * u2).cos()
 }
 
 /// A direction uniformly distributed on the unit sphere.
-fn random_unit_vector(rng: &mut ChaCha8Rng) -> DVec3 {
+pub(crate) fn random_unit_vector(rng: &mut ChaCha8Rng) -> DVec3 {
     loop {
         let v = DVec3::new(
             standard_normal(rng),

@@ -1,0 +1,648 @@
+//! Lidar side of the refinement: edge points where the range or the reflectance jumps.
+//!
+//! Rows come from [`crate::mesh::assign_rings`] (the `ring` field, the scan order or the elevation,
+//! as for meshing). Within a row the points are sorted by azimuth (`atan2`), so neighbours along a
+//! ring are neighbours in azimuth whatever the sensor's seam is — a ring that starts straight ahead
+//! (KITTI) does not create a false edge column there. Neighbours further apart than
+//! [`LidarEdgeParams::max_gap_steps`] typical azimuth steps are not neighbours (no return between).
+//!
+//! Three kinds of edge:
+//! - **depth, along a ring**: neighbours `a, b` whose ranges differ by more than
+//!   `max(depth_jump_min_m, depth_jump_min_ratio · r_near)`, while the near point's other neighbour
+//!   continues the near surface (within [`LidarEdgeParams::continuity_fraction`] of the jump). The
+//!   continuity test rejects surfaces seen at a grazing angle (walls along the road, the ground),
+//!   whose ranges grow steadily. The edge point is the near point's range along the direction
+//!   half-way to the far point: the silhouette lies between the two beams.
+//! - **depth, across rings**: the same between a point and the nearest-azimuth point of the next
+//!   row up (the tops of cars, walls, roof lines), with the continuity test in the row beyond.
+//! - **intensity**: neighbours along a ring on one continuous surface whose reflectance steps by
+//!   more than [`LidarEdgeParams::intensity_noise_factor`] times the noise of the reflectance
+//!   (robustly estimated from all neighbour pairs), the step being flat on both sides (lane paint,
+//!   signs). The edge point is their midpoint.
+//!
+//! Each edge is linked to edges of its kind in the neighbouring rows (or, for edges across rings,
+//! the neighbouring columns), which gives its direction; unlinked edges (often foliage) keep a
+//! probe direction and a lower weight.
+
+use glam::DVec3;
+
+use crate::mesh::assign_rings;
+use crate::scan::PointCloud;
+
+/// What made an edge point.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum EdgeKind {
+    /// A range jump between neighbours on one ring (the near side).
+    DepthAlongRing,
+    /// A range jump between neighbouring rings (the near side).
+    DepthAcrossRings,
+    /// A reflectance step on one surface.
+    Intensity,
+}
+
+/// An edge point of the cloud.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct LidarEdge {
+    /// Where the edge is, lidar frame, metres.
+    pub point_in_lidar: DVec3,
+    /// A short vector along the edge, when linked to neighbouring edges.
+    pub tangent_in_lidar: Option<DVec3>,
+    /// A short vector across the edge (from the near towards the far or the other side), used for
+    /// the direction when there is no tangent.
+    pub probe_in_lidar: DVec3,
+    /// Which rule found it.
+    pub kind: EdgeKind,
+    /// Relative weight in the cost.
+    pub weight: f64,
+}
+
+/// Thresholds of the lidar edge detector.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct LidarEdgeParams {
+    /// Points closer than this are ignored (the vehicle itself), metres.
+    pub min_range_m: f32,
+    /// Edges further than this are ignored, metres.
+    pub max_range_m: f64,
+    /// Smallest range jump that is a depth edge, metres.
+    pub depth_jump_min_m: f64,
+    /// Smallest range jump relative to the near range.
+    pub depth_jump_min_ratio: f64,
+    /// Along the near surface, neighbouring ranges differ by at most this fraction of the jump.
+    pub continuity_fraction: f64,
+    /// The near surface must continue for this many points (rows, at most 2, across rings).
+    pub near_support_points: usize,
+    /// Where between the near beam (0) and the far beam (1) a depth edge's silhouette is placed.
+    /// Beam divergence lets the last near return graze the object, so the silhouette lies nearer
+    /// to the near beam than half-way.
+    pub silhouette_fraction: f64,
+    /// The reflectance must stay flat for this many points on each side of a step.
+    pub intensity_support_points: usize,
+    /// Reflectance steps must exceed this many noise standard deviations.
+    pub intensity_noise_factor: f64,
+    /// Neighbours along a ring are at most this many typical azimuth steps apart.
+    pub max_gap_steps: f64,
+    /// Edges link to edges in the neighbouring rows at most this many azimuth steps away.
+    pub link_window_steps: f64,
+    /// Weight of depth edges along a ring.
+    pub depth_weight: f64,
+    /// Weight of depth edges across rings.
+    pub depth_across_weight: f64,
+    /// Weight of intensity edges.
+    pub intensity_weight: f64,
+    /// Weight factor of edges linked on one side only / not linked at all.
+    pub one_link_factor: f64,
+    /// See `one_link_factor`.
+    pub unlinked_factor: f64,
+}
+
+impl Default for LidarEdgeParams {
+    fn default() -> Self {
+        Self {
+            min_range_m: 1.0,
+            max_range_m: 80.0,
+            depth_jump_min_m: 0.3,
+            depth_jump_min_ratio: 0.1,
+            continuity_fraction: 0.3,
+            near_support_points: 3,
+            silhouette_fraction: 0.35,
+            intensity_support_points: 2,
+            intensity_noise_factor: 4.0,
+            max_gap_steps: 3.5,
+            link_window_steps: 8.0,
+            depth_weight: 1.0,
+            depth_across_weight: 1.0,
+            intensity_weight: 0.5,
+            one_link_factor: 0.8,
+            unlinked_factor: 0.4,
+        }
+    }
+}
+
+/// The edges of a cloud and what was learned about it on the way.
+#[derive(Debug, Clone, PartialEq)]
+pub struct LidarEdges {
+    /// The edge points.
+    pub edges: Vec<LidarEdge>,
+    /// Number of rows (rings).
+    pub num_rows: u32,
+    /// Typical azimuth step between neighbours on a ring, radians.
+    pub azimuth_step_rad: f64,
+    /// Typical elevation step between neighbouring rows, radians.
+    pub elevation_step_rad: f64,
+}
+
+/// One row: point indices sorted by azimuth, with their angles and ranges.
+struct Row {
+    azimuth: Vec<f64>,
+    index: Vec<usize>,
+    range: Vec<f64>,
+}
+
+impl Row {
+    /// Position of the entry nearest in azimuth to `azimuth` (wrapping), if any.
+    fn nearest(&self, azimuth: f64) -> Option<(usize, f64)> {
+        let n = self.azimuth.len();
+        if n == 0 {
+            return None;
+        }
+        let k = self.azimuth.partition_point(|&a| a < azimuth);
+        let candidates = [k % n, (k + n - 1) % n];
+        candidates
+            .iter()
+            .map(|&c| (c, wrap_angle(self.azimuth[c] - azimuth).abs()))
+            .min_by(|a, b| a.1.total_cmp(&b.1))
+    }
+}
+
+/// `angle` in `(−π, π]`.
+fn wrap_angle(angle: f64) -> f64 {
+    let tau = std::f64::consts::TAU;
+    let a = angle.rem_euclid(tau);
+    if a > std::f64::consts::PI { a - tau } else { a }
+}
+
+/// Finds the depth and intensity edges of a cloud.
+pub fn lidar_edges(cloud: &PointCloud, params: &LidarEdgeParams) -> LidarEdges {
+    let empty = LidarEdges {
+        edges: Vec::new(),
+        num_rows: 0,
+        azimuth_step_rad: 0.0,
+        elevation_step_rad: 0.0,
+    };
+    let Ok(rings) = assign_rings(cloud, params.min_range_m) else {
+        return empty;
+    };
+    let num_rows = rings.num_rows as usize;
+    if num_rows == 0 {
+        return empty;
+    }
+    let positions: Vec<DVec3> = cloud
+        .positions_m
+        .iter()
+        .map(|p| DVec3::new(f64::from(p[0]), f64::from(p[1]), f64::from(p[2])))
+        .collect();
+    let mut rows: Vec<Row> = (0..num_rows)
+        .map(|_| Row {
+            azimuth: Vec::new(),
+            index: Vec::new(),
+            range: Vec::new(),
+        })
+        .collect();
+    let mut row_elevation_sum = vec![0.0; num_rows];
+    {
+        let mut entries: Vec<Vec<(f64, usize)>> = vec![Vec::new(); num_rows];
+        for (i, row) in rings.row_of_point.iter().enumerate() {
+            if let Some(row) = row {
+                let p = positions[i];
+                let row = usize::from(*row);
+                entries[row].push((p.y.atan2(p.x), i));
+                row_elevation_sum[row] += p.z.atan2(p.x.hypot(p.y));
+            }
+        }
+        for (row, mut e) in rows.iter_mut().zip(entries) {
+            e.sort_by(|a, b| a.0.total_cmp(&b.0));
+            row.azimuth = e.iter().map(|x| x.0).collect();
+            row.range = e.iter().map(|x| positions[x.1].length()).collect();
+            row.index = e.into_iter().map(|x| x.1).collect();
+        }
+    }
+    let elevation_step_rad = {
+        let means: Vec<f64> = rows
+            .iter()
+            .zip(&row_elevation_sum)
+            .filter(|(r, _)| !r.index.is_empty())
+            .map(|(r, s)| s / r.index.len() as f64)
+            .collect();
+        let mut steps: Vec<f64> = means.windows(2).map(|w| (w[1] - w[0]).abs()).collect();
+        median(&mut steps).unwrap_or(0.0)
+    };
+    let azimuth_step_rad = {
+        let mut steps = Vec::new();
+        for row in &rows {
+            for w in row.azimuth.windows(2).step_by(7) {
+                let d = w[1] - w[0];
+                if d > 1e-7 {
+                    steps.push(d);
+                }
+            }
+        }
+        match median(&mut steps) {
+            Some(s) => s,
+            None => return empty,
+        }
+    };
+    let max_gap = params.max_gap_steps * azimuth_step_rad;
+    let silhouette = |near: DVec3, far: DVec3| {
+        (near + params.silhouette_fraction * (far - near))
+            .try_normalize()
+            .unwrap_or(near)
+    };
+    let directions: Vec<DVec3> = positions
+        .iter()
+        .map(|p| p.try_normalize().unwrap_or(DVec3::X))
+        .collect();
+    let intensity_threshold = cloud
+        .intensities
+        .as_ref()
+        .filter(|i| i.len() == positions.len())
+        .and_then(|intensities| intensity_step_threshold(&rows, intensities, max_gap, params));
+
+    // Raw edges: (row, azimuth, range, kind, side, edge).
+    let mut raw: Vec<RawEdge> = Vec::new();
+    let jump_threshold = |near: f64| {
+        params
+            .depth_jump_min_m
+            .max(params.depth_jump_min_ratio * near)
+    };
+    for (row_id, row) in rows.iter().enumerate() {
+        let n = row.index.len();
+        if n < 4 {
+            continue;
+        }
+        // Neighbour k+1 of k (wrapping) if close enough in azimuth.
+        let next = |k: usize| -> Option<usize> {
+            let j = (k + 1) % n;
+            let gap = (row.azimuth[j] - row.azimuth[k]).rem_euclid(std::f64::consts::TAU);
+            (gap > 0.0 && gap <= max_gap).then_some(j)
+        };
+        let prev = |k: usize| -> Option<usize> {
+            let j = (k + n - 1) % n;
+            let gap = (row.azimuth[k] - row.azimuth[j]).rem_euclid(std::f64::consts::TAU);
+            (gap > 0.0 && gap <= max_gap).then_some(j)
+        };
+        for a in 0..n {
+            let Some(b) = next(a) else { continue };
+            let (ra, rb) = (row.range[a], row.range[b]);
+            // Depth edge, the near side on `a` (its surface continuing towards lower azimuth) or
+            // on `b` (continuing towards higher azimuth).
+            let step =
+                |k: usize, towards_higher: bool| if towards_higher { next(k) } else { prev(k) };
+            let candidates = [(a, b, false, 1.0), (b, a, true, -1.0)];
+            let mut is_depth_edge = false;
+            for (near, far, near_side_is_higher, side) in candidates {
+                let (r_near, r_far) = (row.range[near], row.range[far]);
+                let jump = r_far - r_near;
+                if jump <= jump_threshold(r_near) || r_near > params.max_range_m {
+                    continue;
+                }
+                // The near surface continues smoothly for a few points...
+                let tolerance = params.continuity_fraction * jump;
+                let mut k = near;
+                let mut is_continuous = true;
+                for _ in 0..params.near_support_points {
+                    match step(k, near_side_is_higher) {
+                        Some(j) if (row.range[j] - row.range[k]).abs() <= tolerance => k = j,
+                        _ => {
+                            is_continuous = false;
+                            break;
+                        }
+                    }
+                }
+                if !is_continuous || (row.range[k] - r_near).abs() > 1.5 * tolerance {
+                    continue;
+                }
+                // ...and the far side is not a lone far return (a hole in foliage).
+                let beyond_far = step(far, !near_side_is_higher);
+                if beyond_far.is_none_or(|j| row.range[j] < r_near + 0.5 * jump) {
+                    continue;
+                }
+                let (i_near, i_far) = (row.index[near], row.index[far]);
+                let direction = silhouette(directions[i_near], directions[i_far]);
+                raw.push(RawEdge {
+                    row: row_id,
+                    azimuth: row.azimuth[near],
+                    range: r_near,
+                    kind: EdgeKind::DepthAlongRing,
+                    side,
+                    point: direction * r_near,
+                    probe: (directions[i_far] - directions[i_near]) * r_near,
+                });
+                is_depth_edge = true;
+            }
+            // Intensity step on one surface.
+            let Some((intensities, threshold)) = intensity_threshold.as_ref().map(|t| (t.0, t.1))
+            else {
+                continue;
+            };
+            if is_depth_edge
+                || (ra - rb).abs() > 0.05 * ra.min(rb) + 0.1
+                || ra.max(rb) > params.max_range_m
+            {
+                continue;
+            }
+            let (ia, ib) = (row.index[a], row.index[b]);
+            let step_size = f64::from(intensities[ib]) - f64::from(intensities[ia]);
+            if step_size.abs() <= threshold {
+                continue;
+            }
+            // Flat on both sides: a step, not texture.
+            let is_flat = |from: usize, towards_higher: bool| {
+                let level = f64::from(intensities[row.index[from]]);
+                let mut k = from;
+                for _ in 0..params.intensity_support_points {
+                    match step(k, towards_higher) {
+                        Some(j)
+                            if (f64::from(intensities[row.index[j]]) - level).abs()
+                                <= 0.35 * step_size.abs()
+                                && (row.range[j] - row.range[k]).abs()
+                                    < 0.05 * row.range[k] + 0.1 =>
+                        {
+                            k = j;
+                        }
+                        _ => return false,
+                    }
+                }
+                true
+            };
+            if !is_flat(a, false) || !is_flat(b, true) {
+                continue;
+            }
+            raw.push(RawEdge {
+                row: row_id,
+                azimuth: 0.5 * (row.azimuth[a] + row.azimuth[b]),
+                range: 0.5 * (ra + rb),
+                kind: EdgeKind::Intensity,
+                side: step_size.signum(),
+                point: 0.5 * (positions[ia] + positions[ib]),
+                probe: positions[ib] - positions[ia],
+            });
+        }
+    }
+    // Depth edges across rings: row r and the row above.
+    let max_vertical_offset = 1.5 * azimuth_step_rad;
+    for lower in 0..num_rows.saturating_sub(1) {
+        let upper = lower + 1;
+        if rows[lower].index.is_empty() || rows[upper].index.is_empty() {
+            continue;
+        }
+        for a in 0..rows[lower].index.len() {
+            let azimuth = rows[lower].azimuth[a];
+            let Some((b, offset)) = rows[upper].nearest(azimuth) else {
+                continue;
+            };
+            if offset > max_vertical_offset {
+                continue;
+            }
+            let (ra, rb) = (rows[lower].range[a], rows[upper].range[b]);
+            // (near row, near pos, far row, far pos, row beyond the near one)
+            let (near_row, near, far_row, far, beyond) = if ra < rb {
+                (lower, a, upper, b, lower.checked_sub(1))
+            } else {
+                (
+                    upper,
+                    b,
+                    lower,
+                    a,
+                    (upper + 1 < num_rows).then_some(upper + 1),
+                )
+            };
+            let r_near = ra.min(rb);
+            let jump = ra.max(rb) - r_near;
+            if jump <= jump_threshold(r_near) || r_near > params.max_range_m {
+                continue;
+            }
+            let Some(beyond) = beyond else { continue };
+            let near_azimuth = rows[near_row].azimuth[near];
+            let tolerance = params.continuity_fraction * jump;
+            // The near surface continues over the next rows away from the far one...
+            let mut is_continuous = true;
+            let mut previous_range = r_near;
+            let mut row_beyond = Some(beyond);
+            for _ in 0..params.near_support_points.min(2) {
+                let Some(next_row) = row_beyond else {
+                    is_continuous = false;
+                    break;
+                };
+                match rows[next_row].nearest(near_azimuth) {
+                    Some((other, offset))
+                        if offset <= max_vertical_offset
+                            && (rows[next_row].range[other] - previous_range).abs()
+                                <= tolerance =>
+                    {
+                        previous_range = rows[next_row].range[other];
+                    }
+                    _ => {
+                        is_continuous = false;
+                        break;
+                    }
+                }
+                row_beyond = if next_row < near_row {
+                    next_row.checked_sub(1)
+                } else {
+                    (next_row + 1 < num_rows).then_some(next_row + 1)
+                };
+            }
+            if !is_continuous {
+                continue;
+            }
+            // ...and the far side is not a lone far return.
+            let beyond_far = if far_row > near_row {
+                (far_row + 1 < num_rows).then_some(far_row + 1)
+            } else {
+                far_row.checked_sub(1)
+            };
+            let far_continues = beyond_far
+                .and_then(|r| rows[r].nearest(near_azimuth))
+                .is_some_and(|(other, offset)| {
+                    let r = beyond_far.map_or(0, |r| r);
+                    offset <= max_vertical_offset && rows[r].range[other] >= r_near + 0.5 * jump
+                });
+            if !far_continues {
+                continue;
+            }
+            let (i_near, i_far) = (rows[near_row].index[near], rows[far_row].index[far]);
+            let direction = silhouette(directions[i_near], directions[i_far]);
+            raw.push(RawEdge {
+                row: near_row,
+                azimuth: near_azimuth,
+                range: r_near,
+                kind: EdgeKind::DepthAcrossRings,
+                side: if far_row > near_row { 1.0 } else { -1.0 },
+                point: direction * r_near,
+                probe: (directions[i_far] - directions[i_near]) * r_near,
+            });
+        }
+    }
+    raw.sort_by(|a, b| {
+        (a.kind as u8, a.row)
+            .cmp(&(b.kind as u8, b.row))
+            .then(a.azimuth.total_cmp(&b.azimuth))
+    });
+    raw.dedup_by(|b, a| {
+        a.kind == b.kind
+            && a.row == b.row
+            && (a.azimuth - b.azimuth).abs() < 1e-9
+            && a.side == b.side
+    });
+    let edges = link_edges(&raw, num_rows, azimuth_step_rad, params);
+    LidarEdges {
+        edges,
+        num_rows: num_rows as u32,
+        azimuth_step_rad,
+        elevation_step_rad,
+    }
+}
+
+#[derive(Debug, Clone, Copy)]
+struct RawEdge {
+    row: usize,
+    azimuth: f64,
+    range: f64,
+    kind: EdgeKind,
+    /// Which way the far (or brighter) side lies: edges link only to edges of the same side.
+    side: f64,
+    point: DVec3,
+    probe: DVec3,
+}
+
+/// The reflectance step threshold and the intensities, when the cloud has usable intensities.
+fn intensity_step_threshold<'a>(
+    rows: &[Row],
+    intensities: &'a [f32],
+    max_gap: f64,
+    params: &LidarEdgeParams,
+) -> Option<(&'a [f32], f64)> {
+    let mut differences = Vec::new();
+    let mut values = Vec::new();
+    for row in rows {
+        for k in (1..row.index.len()).step_by(3) {
+            let (a, b) = (k - 1, k);
+            let is_neighbour = row.azimuth[b] - row.azimuth[a] <= max_gap;
+            let is_continuous =
+                (row.range[a] - row.range[b]).abs() < 0.05 * row.range[a].min(row.range[b]) + 0.1;
+            if is_neighbour && is_continuous {
+                let (ia, ib) = (intensities[row.index[a]], intensities[row.index[b]]);
+                differences.push((f64::from(ib) - f64::from(ia)).abs());
+                values.push(f64::from(ia));
+            }
+        }
+    }
+    if differences.len() < 100 {
+        return None;
+    }
+    // Median of |a − b| for a Gaussian difference of two samples: 0.6745 · √2 · σ.
+    let noise = median(&mut differences)? / (0.6745 * std::f64::consts::SQRT_2);
+    values.sort_by(f64::total_cmp);
+    let span = values[values.len() * 98 / 100] - values[values.len() * 2 / 100];
+    // Positive test, so that NaN fails it too.
+    let has_spread = span > 0.0;
+    if !has_spread {
+        return None;
+    }
+    Some((
+        intensities,
+        (params.intensity_noise_factor * noise).max(0.05 * span),
+    ))
+}
+
+/// Links each edge to its neighbours of the same kind and side, and turns raw edges into
+/// [`LidarEdge`]s with a tangent and a weight.
+fn link_edges(
+    raw: &[RawEdge],
+    num_rows: usize,
+    azimuth_step_rad: f64,
+    params: &LidarEdgeParams,
+) -> Vec<LidarEdge> {
+    // Index ranges of (kind, row) in the sorted list.
+    let num_kinds = 3;
+    let mut start = vec![usize::MAX; num_kinds * num_rows + 1];
+    let mut end = vec![0usize; num_kinds * num_rows];
+    for (i, e) in raw.iter().enumerate() {
+        let key = e.kind as usize * num_rows + e.row;
+        start[key] = start[key].min(i);
+        end[key] = i + 1;
+    }
+    let find =
+        |kind: EdgeKind, row: usize, azimuth: f64, window: f64, exclude: usize, e: &RawEdge| {
+            let key = kind as usize * num_rows + row;
+            if start[key] == usize::MAX {
+                return None;
+            }
+            let slice = &raw[start[key]..end[key]];
+            let k = slice.partition_point(|x| x.azimuth < azimuth - window);
+            let mut best: Option<(usize, f64)> = None;
+            for (offset, candidate) in slice[k..].iter().enumerate() {
+                let index = start[key] + k + offset;
+                let d = (candidate.azimuth - azimuth).abs();
+                if d > window {
+                    break;
+                }
+                let is_similar = candidate.side == e.side
+                    && (candidate.range - e.range).abs() < 0.1 * e.range + 0.3
+                    && index != exclude;
+                if is_similar && best.is_none_or(|(_, bd)| d < bd) {
+                    best = Some((index, d));
+                }
+            }
+            best.map(|(i, _)| i)
+        };
+    let link_window = params.link_window_steps * azimuth_step_rad;
+    raw.iter()
+        .enumerate()
+        .map(|(i, e)| {
+            let (a, b) = match e.kind {
+                EdgeKind::DepthAlongRing | EdgeKind::Intensity => (
+                    e.row
+                        .checked_sub(1)
+                        .and_then(|r| find(e.kind, r, e.azimuth, link_window, i, e)),
+                    (e.row + 1 < num_rows)
+                        .then(|| find(e.kind, e.row + 1, e.azimuth, link_window, i, e))
+                        .flatten(),
+                ),
+                EdgeKind::DepthAcrossRings => {
+                    // Neighbours in the same row, one on each side in azimuth.
+                    let window = 3.0 * azimuth_step_rad;
+                    let key = e.kind as usize * num_rows + e.row;
+                    let slice_start = start[key];
+                    let is_similar = |c: &RawEdge| {
+                        c.side == e.side && (c.range - e.range).abs() < 0.1 * e.range + 0.3
+                    };
+                    let left = (slice_start..i)
+                        .rev()
+                        .take_while(|&j| e.azimuth - raw[j].azimuth <= window)
+                        .find(|&j| is_similar(&raw[j]));
+                    let right = (i + 1..end[key])
+                        .take_while(|&j| raw[j].azimuth - e.azimuth <= window)
+                        .find(|&j| is_similar(&raw[j]));
+                    (left, right)
+                }
+            };
+            let tangent = match (a, b) {
+                (Some(a), Some(b)) => Some(raw[b].point - raw[a].point),
+                (Some(a), None) => Some(e.point - raw[a].point),
+                (None, Some(b)) => Some(raw[b].point - e.point),
+                (None, None) => None,
+            }
+            .filter(|t| t.length_squared() > 1e-12);
+            let num_links = usize::from(a.is_some()) + usize::from(b.is_some());
+            let base = match e.kind {
+                EdgeKind::Intensity => params.intensity_weight,
+                EdgeKind::DepthAlongRing => params.depth_weight,
+                EdgeKind::DepthAcrossRings => params.depth_across_weight,
+            };
+            let factor = match num_links {
+                2 => 1.0,
+                1 => params.one_link_factor,
+                _ => params.unlinked_factor,
+            };
+            LidarEdge {
+                point_in_lidar: e.point,
+                tangent_in_lidar: tangent,
+                probe_in_lidar: e.probe,
+                kind: e.kind,
+                weight: base * factor,
+            }
+        })
+        .collect()
+}
+
+/// The median (partially sorts the slice); `None` when empty.
+pub(crate) fn median(values: &mut [f64]) -> Option<f64> {
+    if values.is_empty() {
+        return None;
+    }
+    let k = values.len() / 2;
+    let (_, m, _) = values.select_nth_unstable_by(k, f64::total_cmp);
+    Some(*m)
+}

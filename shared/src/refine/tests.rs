@@ -1,0 +1,150 @@
+//! Refinement on synthetic scans with known truth (`crate::synth`), and on a scene without any
+//! structure. Images are kept small so that the tests stay quick in the debug profile.
+
+use glam::DVec3;
+
+use super::{RefineInput, RefineOptions, RefineOutcome, refine};
+use crate::eval::{PoseError, perturbed_start};
+use crate::pose::RigidTransform;
+use crate::scan::{PointCloud, RgbImage};
+use crate::synth::{LidarPreset, SynthOptions, SyntheticScan, synthesize};
+
+/// A street of the given seed: 64-beam lidar, a 960×480 camera, no ring field (as KITTI).
+fn street(seed: u64) -> SyntheticScan {
+    synthesize(&SynthOptions {
+        image_width: 960,
+        image_height: 480,
+        include_ring_field: false,
+        ..SynthOptions::new(LidarPreset::Hdl64, seed)
+    })
+}
+
+fn refine_from(synthetic: &SyntheticScan, start: RigidTransform) -> RefineOutcome {
+    let camera = &synthetic.scan.cameras[0];
+    refine(
+        &RefineInput {
+            cloud: &synthetic.scan.lidar,
+            image: &camera.image,
+            camera: &camera.model,
+            start,
+            anchors: &[],
+        },
+        &RefineOptions::default(),
+    )
+}
+
+#[test]
+fn from_the_truth_it_stays_within_its_reported_uncertainty() {
+    for seed in [1, 2] {
+        let synthetic = street(seed);
+        let truth = synthetic.truth[0].camera_from_lidar;
+        let outcome = refine_from(&synthetic, truth);
+        assert!(
+            outcome.refused.is_none(),
+            "seed {seed}: a synthetic street has structure, yet: {:?}",
+            outcome.refused
+        );
+        let (moved_rad, moved_m) = truth.distance_to(&outcome.camera_from_lidar);
+        assert!(
+            moved_rad.to_degrees() <= outcome.uncertainty.rotation_deg,
+            "seed {seed}: moved {:.3}° from the truth, reported ±{:.3}°",
+            moved_rad.to_degrees(),
+            outcome.uncertainty.rotation_deg
+        );
+        assert!(
+            moved_m <= outcome.uncertainty.translation_m,
+            "seed {seed}: moved {moved_m:.3} m from the truth, reported ±{:.3} m",
+            outcome.uncertainty.translation_m
+        );
+    }
+}
+
+#[test]
+fn from_a_start_one_degree_and_ten_centimetres_off_the_rotation_improves() {
+    for seed in [3, 4] {
+        let synthetic = street(seed);
+        let truth = synthetic.truth[0].camera_from_lidar;
+        let start = perturbed_start(&truth, 1.0, 0.1, seed);
+        let outcome = refine_from(&synthetic, start);
+        assert!(
+            outcome.refused.is_none(),
+            "seed {seed}: {:?}",
+            outcome.refused
+        );
+        let before = PoseError::between(&start, &truth);
+        let after = PoseError::between(&outcome.camera_from_lidar, &truth);
+        assert!(
+            after.rotation_deg() < 0.5 * before.rotation_deg(),
+            "seed {seed}: rotation error {:.3}° → {:.3}°",
+            before.rotation_deg(),
+            after.rotation_deg()
+        );
+        // The translation is not what refinement is for, but it must not get worse by much.
+        assert!(
+            after.translation_m() <= before.translation_m() + 0.05,
+            "seed {seed}: translation error {:.3} m → {:.3} m",
+            before.translation_m(),
+            after.translation_m()
+        );
+        assert!(outcome.cost_final <= outcome.cost_initial);
+    }
+}
+
+/// A lidar sweep of an endless flat floor 1.7 m below the sensor with uniform reflectance, seen
+/// by a camera whose image is one flat grey: nothing to align.
+#[test]
+fn a_scene_without_structure_refuses_and_returns_the_start() {
+    let mut positions_m = Vec::new();
+    for ring in 0..32 {
+        let elevation_rad = (-25.0 + 0.7 * f64::from(ring)).to_radians();
+        for column in 0..1800 {
+            let azimuth_rad = f64::from(column) * std::f64::consts::TAU / 1800.0;
+            let range_m = 1.7 / -elevation_rad.sin();
+            let direction = DVec3::new(
+                elevation_rad.cos() * azimuth_rad.cos(),
+                elevation_rad.cos() * azimuth_rad.sin(),
+                elevation_rad.sin(),
+            );
+            let p = direction * range_m;
+            positions_m.push([p.x as f32, p.y as f32, p.z as f32]);
+        }
+    }
+    let cloud = PointCloud {
+        frame_id: "lidar".to_owned(),
+        intensities: Some(vec![0.3; positions_m.len()]),
+        positions_m,
+        rings: None,
+    };
+    let camera = crate::synth::camera_model(640, 360);
+    let image = RgbImage {
+        width: 640,
+        height: 360,
+        pixels: vec![128; 640 * 360 * 3],
+    };
+    // Lidar x forward, z up → camera z forward, y down.
+    let start = RigidTransform::from_row_major(&[
+        [0.0, -1.0, 0.0, 0.0],
+        [0.0, 0.0, -1.0, -0.1],
+        [1.0, 0.0, 0.0, -0.2],
+        [0.0, 0.0, 0.0, 1.0],
+    ])
+    .unwrap();
+    let outcome = refine(
+        &RefineInput {
+            cloud: &cloud,
+            image: &image,
+            camera: &camera,
+            start,
+            anchors: &[],
+        },
+        &RefineOptions::default(),
+    );
+    assert!(
+        outcome.refused.is_some(),
+        "refined a featureless scene: {outcome:?}"
+    );
+    assert_eq!(outcome.camera_from_lidar, start);
+    // Refusing, it reports the start's own uncertainty, not a made-up precision.
+    assert!(outcome.uncertainty.rotation_deg >= 1.0);
+    assert!(outcome.uncertainty.translation_m >= 0.1);
+}
