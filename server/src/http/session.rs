@@ -180,8 +180,11 @@ where
                 let is_ours = match change {
                     Ok(id) => id == job_id || id == "*",
                     Err(tokio::sync::broadcast::error::RecvError::Lagged(_)) => true,
-                    // The notifier lives as long as the state this loop holds.
-                    Err(tokio::sync::broadcast::error::RecvError::Closed) => false,
+                    // The notifier lives as long as the state this loop holds; if it ever
+                    // closed, looping on it would spin.
+                    Err(tokio::sync::broadcast::error::RecvError::Closed) => {
+                        anyhow::bail!("the job notifier closed")
+                    }
                 };
                 if is_ours {
                     proposals.push_new(&mut socket, &state, &job_id).await?;
