@@ -136,7 +136,7 @@ impl Store {
         // do. Writers get fewer places than there are connections: reads always find one.
         let (connections, writers) = match backend {
             Backend::Sqlite => (8, 1),
-            Backend::Postgres => (16, 12),
+            Backend::Postgres => (16, 4),
         };
         let options = AnyPoolOptions::new().max_connections(connections);
         let pool = options
