@@ -151,6 +151,28 @@ impl ProposalFeed {
     }
 }
 
+/// What a client is told when its claim is gone.
+const CLAIM_LOST: &str = "the claim was lost; claim the job again";
+
+/// Sends an error frame, then (to resynchronise the client) the state when `model` is given.
+async fn refuse<S>(
+    socket: &mut S,
+    code: &str,
+    message: impl Into<String>,
+    model: Option<&SessionModel>,
+) -> anyhow::Result<()>
+where
+    S: Sink<Message, Error = axum::Error> + Unpin,
+{
+    socket.send(text(&error_frame(code, message))?).await?;
+    if let Some(model) = model {
+        socket
+            .send(text(&ServerFrame::State(model.snapshot()))?)
+            .await?;
+    }
+    Ok(())
+}
+
 /// The session loop, generic over the socket so tests can drive it with channels.
 pub(crate) async fn run_session<S>(
     mut socket: S,
@@ -202,24 +224,21 @@ where
             Message::Close(_) => break,
             Message::Ping(_) | Message::Pong(_) => continue,
             Message::Binary(_) => {
-                socket
-                    .send(text(&error_frame(
-                        "bad_frame",
-                        "send edits as JSON text frames",
-                    ))?)
-                    .await?;
+                refuse(
+                    &mut socket,
+                    "bad_frame",
+                    "send edits as JSON text frames",
+                    None,
+                )
+                .await?;
                 continue;
             }
         };
         let frame: ClientFrame = match serde_json::from_str(body.as_str()) {
             Ok(frame) => frame,
             Err(e) => {
-                socket
-                    .send(text(&error_frame(
-                        "bad_frame",
-                        format!("not an edit frame {{\"seq\", \"edit\"}}: {e}"),
-                    ))?)
-                    .await?;
+                let message = format!("not an edit frame {{\"seq\", \"edit\"}}: {e}");
+                refuse(&mut socket, "bad_frame", message, None).await?;
                 continue;
             }
         };
@@ -230,30 +249,16 @@ where
             continue;
         }
         if frame.seq > expected {
-            socket
-                .send(text(&error_frame(
-                    "seq_gap",
-                    format!(
-                        "expected seq {expected}, got {}; resend from {expected}",
-                        frame.seq
-                    ),
-                ))?)
-                .await?;
-            socket
-                .send(text(&ServerFrame::State(model.snapshot()))?)
-                .await?;
+            let message = format!(
+                "expected seq {expected}, got {}; resend from {expected}",
+                frame.seq
+            );
+            refuse(&mut socket, "seq_gap", message, Some(&model)).await?;
             continue;
         }
         if let Err(e) = model.check(&frame.edit) {
-            socket
-                .send(text(&error_frame(
-                    "bad_edit",
-                    format!("edit {} refused: {e}; it used no seq", frame.seq),
-                ))?)
-                .await?;
-            socket
-                .send(text(&ServerFrame::State(model.snapshot()))?)
-                .await?;
+            let message = format!("edit {} refused: {e}; it used no seq", frame.seq);
+            refuse(&mut socket, "bad_edit", message, Some(&model)).await?;
             continue;
         }
         let mut next = model.clone();
@@ -282,24 +287,12 @@ where
                     .await?
                     .ok_or_else(|| anyhow::anyhow!("job vanished"))?;
                 model = load_model(&state, &job).await?;
-                socket
-                    .send(text(&error_frame(
-                        "seq_gap",
-                        format!("expected seq {expected}"),
-                    ))?)
-                    .await?;
-                socket
-                    .send(text(&ServerFrame::State(model.snapshot()))?)
-                    .await?;
+                let message = format!("expected seq {expected}");
+                refuse(&mut socket, "seq_gap", message, Some(&model)).await?;
                 continue;
             }
             AppendEdit::NotHolder => {
-                socket
-                    .send(text(&error_frame(
-                        "not_holder",
-                        "the claim was lost; claim the job again",
-                    ))?)
-                    .await?;
+                refuse(&mut socket, "not_holder", CLAIM_LOST, None).await?;
                 break;
             }
         }
@@ -310,12 +303,7 @@ where
                 .renew_claim(&job_id, &principal.token_id, now_ms(), lease_ms)
                 .await?
             {
-                socket
-                    .send(text(&error_frame(
-                        "not_holder",
-                        "the claim was lost; claim the job again",
-                    ))?)
-                    .await?;
+                refuse(&mut socket, "not_holder", CLAIM_LOST, None).await?;
                 break;
             }
             last_renewal = Instant::now();
