@@ -58,6 +58,20 @@ impl RigidTransform {
         translation_m: DVec3::ZERO,
     };
 
+    /// `optical_from_frame` of a camera at `centre_m` looking at `target_m` (both in a z-up
+    /// frame such as the lidar's), its optical frame x right, y down, z forward, the image's top
+    /// towards +z. Looking straight up or down, the image's right is taken as the frame's −y.
+    pub fn optical_looking_at(centre_m: DVec3, target_m: DVec3) -> Self {
+        let forward = (target_m - centre_m).try_normalize().unwrap_or(DVec3::X);
+        let right = forward
+            .cross(DVec3::Z)
+            .try_normalize()
+            .unwrap_or(DVec3::NEG_Y);
+        let down = forward.cross(right);
+        let frame_from_optical = DMat3::from_cols(right, down, forward);
+        Self::new(DQuat::from_mat3(&frame_from_optical), centre_m).inverse()
+    }
+
     /// Builds a transform from a rotation and a translation in metres.
     pub fn new(rotation: DQuat, translation_m: DVec3) -> Self {
         Self {

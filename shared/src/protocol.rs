@@ -419,6 +419,21 @@ impl SessionModel {
         Ok(())
     }
 
+    /// A session as a snapshot describes it (what a client gets on connect). The undo history
+    /// is not part of a snapshot: the server, which keeps it, sends the state after an undo or
+    /// a redo.
+    pub fn from_snapshot(snapshot: &SessionSnapshot) -> Self {
+        Self {
+            current: Content {
+                camera_from_lidar: snapshot.camera_from_lidar,
+                anchors: snapshot.anchors.clone(),
+            },
+            undo_stack: Vec::new(),
+            redo_stack: Vec::new(),
+            last_seq: snapshot.last_seq,
+        }
+    }
+
     /// The state as sent on connect.
     pub fn snapshot(&self) -> SessionSnapshot {
         SessionSnapshot {

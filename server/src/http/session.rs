@@ -297,6 +297,12 @@ where
             }
         }
         socket.send(text(&ServerFrame::Ack(frame.seq))?).await?;
+        if matches!(frame.edit, Edit::Undo {} | Edit::Redo {}) {
+            // The client cannot undo by itself after a reload (a snapshot has no history).
+            socket
+                .send(text(&ServerFrame::State(model.snapshot()))?)
+                .await?;
+        }
         if last_renewal.elapsed().as_millis() as i64 > lease_ms / 4 {
             if !state
                 .store

@@ -34,6 +34,8 @@ pub struct ChildServer {
     /// An HTTP client (generous timeout: the machine may be loaded).
     pub http: reqwest::Client,
     stderr_path: PathBuf,
+    /// Where its standard output goes.
+    pub stdout_path: PathBuf,
 }
 
 impl Drop for ChildServer {
@@ -64,6 +66,18 @@ impl ChildServer {
         label: &str,
         env: &[(&str, &str)],
     ) -> anyhow::Result<Self> {
+        Self::start_with_args(database_url, blobs_dir, log_dir, label, env, &[]).await
+    }
+
+    /// [`Self::start`] with more arguments for `xrcal serve` (e.g. `--demo`).
+    pub async fn start_with_args(
+        database_url: &str,
+        blobs_dir: &Path,
+        log_dir: &Path,
+        label: &str,
+        env: &[(&str, &str)],
+        extra_args: &[&str],
+    ) -> anyhow::Result<Self> {
         std::fs::create_dir_all(log_dir)?;
         let stdout_path = log_dir.join(format!("{label}.stdout"));
         let stderr_path = log_dir.join(format!("{label}.stderr"));
@@ -73,6 +87,7 @@ impl ChildServer {
             .args(["--listen", "127.0.0.1:0", "--database", database_url])
             .arg("--blobs")
             .arg(format!("file://{}", blobs_dir.display()))
+            .args(extra_args)
             .current_dir(log_dir)
             .stdin(Stdio::null())
             .stdout(File::create(&stdout_path)?)
@@ -102,6 +117,7 @@ impl ChildServer {
                 .timeout(Duration::from_secs(120))
                 .build()?,
             stderr_path,
+            stdout_path: stdout_path.clone(),
         };
         let started = Instant::now();
         server.base = loop {

@@ -19,6 +19,7 @@
 
 mod geom;
 pub mod glb;
+mod raycast;
 pub mod rings;
 pub mod sectors;
 pub mod triangulate;

@@ -14,6 +14,7 @@
 pub mod clip;
 pub mod reference;
 pub mod shaders;
+pub mod test_scene;
 pub mod uniforms;
 
 #[cfg(test)]

@@ -91,7 +91,7 @@ impl ProjectionReference<'_> {
         let lidar_from_camera = self.camera_from_lidar.inverse();
         let camera_centre_in_lidar_m = lidar_from_camera.translation_m;
         let ray_in_lidar = point_in_lidar_m - camera_centre_in_lidar_m;
-        let hit_distance = nearest_hit(self.mesh, camera_centre_in_lidar_m, ray_in_lidar)?;
+        let hit_distance = self.mesh.ray_hit(camera_centre_in_lidar_m, ray_in_lidar)?;
         let hit_in_lidar_m = camera_centre_in_lidar_m + ray_in_lidar * hit_distance;
         Some(self.camera_from_lidar.transform_point(hit_in_lidar_m).z)
     }
@@ -143,8 +143,7 @@ pub fn render_reference(
                 1.0,
             );
             let ray_in_lidar = lidar_from_viewer.transform_vector(ray_in_viewer);
-            let hit = nearest_hit_within(
-                projection.mesh,
+            let hit = projection.mesh.ray_hit_within(
                 viewer_centre_in_lidar_m,
                 ray_in_lidar,
                 viewer.near_m,
@@ -216,70 +215,4 @@ pub fn sample_bilinear(image: &RgbaImage, pixel: DVec2) -> [f32; 4] {
         *value = ((top + (bottom - top) * row_weight) / 255.0) as f32;
     }
     color
-}
-
-/// The smallest `t > 0` with `origin + t · direction` on a triangle of `mesh` (both faces count,
-/// as the shaders draw without culling). Möller–Trumbore, every triangle tested.
-fn nearest_hit(mesh: &SurfaceMesh, origin: DVec3, direction: DVec3) -> Option<f64> {
-    nearest_hit_within(mesh, origin, direction, 0.0, f64::INFINITY)
-}
-
-/// [`nearest_hit`] with `t` restricted to `(min_t, max_t)`.
-fn nearest_hit_within(
-    mesh: &SurfaceMesh,
-    origin: DVec3,
-    direction: DVec3,
-    min_t: f64,
-    max_t: f64,
-) -> Option<f64> {
-    let vertex = |index: u32| {
-        mesh.vertices_m
-            .get(index as usize)
-            .map(|v| DVec3::new(f64::from(v[0]), f64::from(v[1]), f64::from(v[2])))
-    };
-    let mut nearest: Option<f64> = None;
-    for triangle in &mesh.triangles {
-        let (Some(a), Some(b), Some(c)) = (
-            vertex(triangle[0]),
-            vertex(triangle[1]),
-            vertex(triangle[2]),
-        ) else {
-            continue;
-        };
-        let Some(t) = ray_triangle(origin, direction, [a, b, c]) else {
-            continue;
-        };
-        let is_in_range = t > min_t && t < max_t;
-        if is_in_range && nearest.is_none_or(|best| t < best) {
-            nearest = Some(t);
-        }
-    }
-    nearest
-}
-
-/// Möller–Trumbore: the ray parameter of the hit with triangle `[a, b, c]`, if any (edges
-/// included, degenerate and parallel cases excluded).
-fn ray_triangle(origin: DVec3, direction: DVec3, [a, b, c]: [DVec3; 3]) -> Option<f64> {
-    let edge_ab = b - a;
-    let edge_ac = c - a;
-    let p = direction.cross(edge_ac);
-    let determinant = edge_ab.dot(p);
-    let scale = edge_ab.length() * edge_ac.length() * direction.length();
-    let is_parallel = determinant.abs() <= 1e-12 * scale;
-    if is_parallel {
-        return None;
-    }
-    let inverse_determinant = 1.0 / determinant;
-    let from_a = origin - a;
-    let barycentric_b = from_a.dot(p) * inverse_determinant;
-    if !(0.0..=1.0).contains(&barycentric_b) {
-        return None;
-    }
-    let q = from_a.cross(edge_ab);
-    let barycentric_c = direction.dot(q) * inverse_determinant;
-    let is_inside = barycentric_c >= 0.0 && barycentric_b + barycentric_c <= 1.0;
-    if !is_inside {
-        return None;
-    }
-    Some(edge_ac.dot(q) * inverse_determinant)
 }

@@ -1,171 +1,19 @@
 //! The projection shader on wgpu against its CPU reference (`xrcal_shared::render::reference`),
-//! on a synthetic scene built to exercise every branch of the shader: a wall with a pole in front
-//! of it, seen from a viewer beside the camera so that the pole's shadow (wall the camera cannot
-//! see) is in the picture, as are wall beyond the image's edge and background.
+//! on the synthetic wall-and-pole scene of `xrcal_shared::render::test_scene` (the browser's
+//! self-test renders the same scene with WebGL2).
 
-use glam::{DMat3, DQuat, DVec2, DVec3};
+use glam::DVec2;
 use image::{Rgba, RgbaImage};
-use xrcal_shared::camera::{CameraModel, Distortion};
-use xrcal_shared::mesh::SurfaceMesh;
-use xrcal_shared::pose::RigidTransform;
+use xrcal_shared::camera::Distortion;
 use xrcal_shared::render::reference::{
-    ProjectionReference, ReferencePixel, ReferenceViewer, SurfaceShade, UnseenReason,
-    reference_color, render_reference,
+    ProjectionReference, ReferencePixel, ReferenceViewer, reference_color, render_reference,
+};
+use xrcal_shared::render::test_scene::{
+    self, BACKGROUND_COLOR, CHANNEL_TOLERANCE, UNSEEN_COLOR, block_image, compare, wall_and_pole,
 };
 use xrcal_shared::render::{ClipConvention, NormalizedWindow, OcclusionBias};
 
 use super::*;
-
-const UNSEEN_COLOR: [f32; 4] = [1.0, 0.0, 1.0, 1.0];
-const BACKGROUND_COLOR: [f32; 4] = [0.0, 0.0, 0.0, 1.0];
-/// A pixel mismatches when a channel differs by more than this (of 255): bilinear weights are
-/// quantized on GPUs (8 bits of sub-texel position on most, lavapipe included), which moves a
-/// colour by up to ~1/256 of the step between neighbouring texels.
-const CHANNEL_TOLERANCE: u8 = 6;
-
-/// Lidar frame: x forward, y left, z up (metres).
-fn wall_and_pole() -> SurfaceMesh {
-    let mut mesh = SurfaceMesh {
-        vertices_m: Vec::new(),
-        vertex_intensities: Vec::new(),
-        triangles: Vec::new(),
-    };
-    // The wall: x = 12 m, y ∈ [−20, 20], z ∈ [−4, 9], as a 10 × 5 grid of quads (a lidar mesh
-    // has many triangles; the shader must not care where their edges are). Wider than either
-    // camera sees, so some of it is off the image.
-    let (columns, rows) = (10_u32, 5_u32);
-    for row in 0..=rows {
-        for column in 0..=columns {
-            let y = -20.0 + 40.0 * column as f32 / columns as f32;
-            let z = -4.0 + 13.0 * row as f32 / rows as f32;
-            mesh.vertices_m.push([12.0, y, z]);
-        }
-    }
-    let index = |column: u32, row: u32| row * (columns + 1) + column;
-    for row in 0..rows {
-        for column in 0..columns {
-            let (a, b) = (index(column, row), index(column + 1, row));
-            let (c, d) = (index(column + 1, row + 1), index(column, row + 1));
-            mesh.triangles.push([a, b, c]);
-            mesh.triangles.push([a, c, d]);
-        }
-    }
-    // The pole: a 16-sided prism of radius 0.35 m at (7, 0.8), z ∈ [−4, 3.5].
-    let sides = 16_u32;
-    let base = mesh.vertices_m.len() as u32;
-    for side in 0..sides {
-        let angle = std::f32::consts::TAU * side as f32 / sides as f32;
-        let (x, y) = (7.0 + 0.35 * angle.cos(), 0.8 + 0.35 * angle.sin());
-        mesh.vertices_m.push([x, y, -4.0]);
-        mesh.vertices_m.push([x, y, 3.5]);
-    }
-    for side in 0..sides {
-        let next = (side + 1) % sides;
-        let (bottom, top) = (base + 2 * side, base + 2 * side + 1);
-        let (next_bottom, next_top) = (base + 2 * next, base + 2 * next + 1);
-        mesh.triangles.push([bottom, next_bottom, next_top]);
-        mesh.triangles.push([bottom, next_top, top]);
-    }
-    mesh.vertex_intensities = vec![0.0; mesh.vertices_m.len()];
-    mesh
-}
-
-/// `optical_from_lidar` for an optical frame (x right, y down, z forward) at `centre_in_lidar_m`
-/// looking at `target_in_lidar_m`, lidar z up.
-fn looking_at(centre_in_lidar_m: DVec3, target_in_lidar_m: DVec3) -> RigidTransform {
-    let forward = (target_in_lidar_m - centre_in_lidar_m)
-        .try_normalize()
-        .expect("distinct points");
-    let right = forward
-        .cross(DVec3::Z)
-        .try_normalize()
-        .expect("not looking straight up");
-    let down = forward.cross(right);
-    let lidar_from_optical_rotation = DMat3::from_cols(right, down, forward);
-    let lidar_from_optical = RigidTransform::new(
-        DQuat::from_mat3(&lidar_from_optical_rotation),
-        centre_in_lidar_m,
-    );
-    lidar_from_optical.inverse()
-}
-
-/// 320 × 240, 8 × 6 blocks of 40 px, each its own colour, so a misplaced projection shows as a
-/// wrong colour, not as a slightly different shade.
-fn block_image() -> RgbaImage {
-    RgbaImage::from_fn(320, 240, |u, v| {
-        let (column, row) = (u / 40, v / 40);
-        Rgba([
-            (30 + column * 28) as u8,
-            (40 + row * 40) as u8,
-            (230 - (column + row) * 15) as u8,
-            255,
-        ])
-    })
-}
-
-struct Comparison {
-    num_pixels: usize,
-    num_mismatched: usize,
-    /// Pixels with every channel equal to the reference's (after rounding).
-    num_exact: usize,
-    max_channel_difference: u8,
-    /// Pixels the reference shades so, and how many of them the GPU shows otherwise.
-    num_occluded: usize,
-    num_occluded_mismatched: usize,
-    num_outside_image: usize,
-    num_textured: usize,
-    num_background: usize,
-}
-
-fn compare(
-    picture: &RgbaImage,
-    reference: &[ReferencePixel],
-    camera_image: &RgbaImage,
-) -> Comparison {
-    let mut comparison = Comparison {
-        num_pixels: reference.len(),
-        num_mismatched: 0,
-        num_exact: 0,
-        max_channel_difference: 0,
-        num_occluded: 0,
-        num_occluded_mismatched: 0,
-        num_outside_image: 0,
-        num_textured: 0,
-        num_background: 0,
-    };
-    for (gpu_pixel, reference_pixel) in picture.pixels().zip(reference) {
-        let expected = reference_color(
-            reference_pixel,
-            camera_image,
-            UNSEEN_COLOR,
-            BACKGROUND_COLOR,
-        )
-        .map(|channel| (channel * 255.0).round().clamp(0.0, 255.0) as u8);
-        let difference = gpu_pixel
-            .0
-            .iter()
-            .zip(expected)
-            .map(|(gpu, expected)| gpu.abs_diff(expected))
-            .max()
-            .unwrap_or(0);
-        comparison.max_channel_difference = comparison.max_channel_difference.max(difference);
-        comparison.num_exact += usize::from(difference == 0);
-        let is_mismatched = difference > CHANNEL_TOLERANCE;
-        comparison.num_mismatched += usize::from(is_mismatched);
-        match reference_pixel {
-            ReferencePixel::Background => comparison.num_background += 1,
-            ReferencePixel::Surface { shade, .. } => match shade {
-                SurfaceShade::Textured { .. } => comparison.num_textured += 1,
-                SurfaceShade::Unseen(UnseenReason::Occluded) => {
-                    comparison.num_occluded += 1;
-                    comparison.num_occluded_mismatched += usize::from(is_mismatched);
-                }
-                SurfaceShade::Unseen(_) => comparison.num_outside_image += 1,
-            },
-        }
-    }
-    comparison
-}
 
 fn check_projection(distortion: Distortion, focal_length_px: f64) {
     let gpu = GpuContext::new_headless().unwrap_or_else(|error| {
@@ -180,21 +28,10 @@ fn check_projection(distortion: Distortion, focal_length_px: f64) {
 
     let mesh = wall_and_pole();
     let camera_image = block_image();
-    let camera = CameraModel {
-        width: 320,
-        height: 240,
-        fx: focal_length_px,
-        fy: focal_length_px,
-        cx: 159.5,
-        cy: 119.5,
-        distortion,
-    };
-    // The camera a little right of the lidar, turned slightly left; the viewer 4 m to the left
-    // and above, looking at the wall, so it sees wall the pole hides from the camera.
-    let camera_from_lidar = looking_at(DVec3::new(0.2, -0.5, 0.3), DVec3::new(12.0, 0.5, 0.8));
-    let viewer = CameraModel::pinhole(256, 192, 170.0, 170.0, 127.5, 95.5);
-    let viewer_from_lidar = looking_at(DVec3::new(-2.0, 4.0, 2.0), DVec3::new(12.0, 0.0, 1.0));
-    let (viewer_near_m, viewer_far_m) = (0.5, 100.0);
+    let camera = test_scene::camera(distortion, focal_length_px);
+    let camera_from_lidar = test_scene::camera_from_lidar();
+    let (viewer, viewer_from_lidar) = test_scene::viewer();
+    let [viewer_near_m, viewer_far_m] = test_scene::VIEWER_DEPTH_RANGE_M;
     let occlusion_bias = OcclusionBias::default();
 
     let scene = ProjectionScene {
@@ -367,27 +204,12 @@ fn check_depth_map(
 
 #[test]
 fn wgpu_projection_with_plumb_bob_matches_the_cpu_reference() {
-    check_projection(
-        Distortion::PlumbBob {
-            k1: -0.25,
-            k2: 0.06,
-            p1: 0.0008,
-            p2: -0.0005,
-            k3: 0.0,
-        },
-        260.0,
-    );
+    let [(distortion, focal_length_px), _] = test_scene::distortions();
+    check_projection(distortion, focal_length_px);
 }
 
 #[test]
 fn wgpu_projection_with_equidistant_matches_the_cpu_reference() {
-    check_projection(
-        Distortion::Equidistant {
-            k1: 0.04,
-            k2: -0.01,
-            k3: 0.002,
-            k4: 0.0,
-        },
-        220.0,
-    );
+    let [_, (distortion, focal_length_px)] = test_scene::distortions();
+    check_projection(distortion, focal_length_px);
 }

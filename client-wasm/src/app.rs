@@ -1,0 +1,721 @@
+//! The running client in the page: loads the job, keeps the edit stream's WebSocket open (and
+//! reopens it), renders the desktop view every animation frame and turns mouse and keyboard
+//! into edits. XR (`xr.rs`) drives the same [`App`].
+
+use std::cell::RefCell;
+use std::collections::VecDeque;
+use std::rc::Rc;
+
+use glam::DVec2;
+use wasm_bindgen::JsValue;
+use wasm_bindgen::prelude::*;
+use web_sys::{
+    HtmlCanvasElement, KeyboardEvent, MessageEvent, PointerEvent, WebGl2RenderingContext as Gl,
+    WebSocket, WheelEvent,
+};
+use xrcal_shared::camera::CameraModel;
+use xrcal_shared::mesh::read_glb;
+use xrcal_shared::pose::PoseMatrix;
+use xrcal_shared::protocol::ServerFrame;
+use xrcal_shared::render::PointColorMode;
+
+use crate::calibration::Calibration;
+use crate::geometry::{
+    LineVertex, anchor_color, far_plane_corners, image_quad, push_anchor, push_frustum,
+    push_lidar_model,
+};
+use crate::interaction::{Dof, OrbitView, Ray};
+use crate::net::{Api, decode_image};
+use crate::panel::{Action, PanelContent};
+use crate::renderer::{Renderer, ViewDraw};
+
+/// Nudge steps the person picks from with `[` and `]`: (rotation degrees, translation metres).
+pub const NUDGE_STEPS: [(f64, f64); 4] = [(0.01, 0.001), (0.1, 0.01), (0.5, 0.05), (2.0, 0.2)];
+/// Hand and mouse motion in precision mode.
+pub const PRECISION_SCALE: f64 = 0.1;
+/// Frames whose CPU time is kept for the benchmark.
+const FRAME_HISTORY: usize = 600;
+/// Depth of the drawn frustum's far plane, metres.
+const FRUSTUM_DEPTH_M: f64 = 1.0;
+/// A press that moves less than this is a click (places an anchor), pixels.
+const CLICK_SLOP_PX: f64 = 4.0;
+
+/// What a mouse drag does.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum DragMode {
+    Orbit,
+    Pan,
+    RotateCamera,
+    TranslateCamera,
+}
+
+#[derive(Debug, Clone, Copy)]
+struct Drag {
+    mode: DragMode,
+    start_px: DVec2,
+    last_px: DVec2,
+    moved: bool,
+}
+
+/// The client's state in the page.
+pub struct App {
+    /// The session.
+    pub calibration: Calibration,
+    /// GPU side.
+    pub renderer: Renderer,
+    /// HTTP.
+    pub api: Api,
+    /// The job.
+    pub job_id: String,
+    /// The canvas drawn into.
+    pub canvas: HtmlCanvasElement,
+    socket: Option<WebSocket>,
+    /// The desktop viewer.
+    pub orbit: OrbitView,
+    drag: Option<Drag>,
+    /// Index into [`NUDGE_STEPS`].
+    pub step_index: usize,
+    /// Hand / mouse motion scaled by [`PRECISION_SCALE`].
+    pub precision: bool,
+    rendered_revision: u64,
+    /// CPU milliseconds of recent frames (render and input handling in wasm).
+    pub frame_cpu_ms: VecDeque<f64>,
+    /// Frames rendered so far (desktop and XR).
+    pub frames_total: u64,
+    /// Draw calls of the last frame, per view.
+    pub draw_calls_per_view: u32,
+    /// Whether an XR session runs (the desktop loop then pauses).
+    pub in_xr: bool,
+    /// Set once a reconnect is scheduled, so only one is.
+    reconnect_pending: bool,
+    /// Connections opened so far.
+    pub connections: u32,
+}
+
+/// Shared handle to the [`App`].
+pub type AppRef = Rc<RefCell<App>>;
+
+fn now_ms() -> f64 {
+    web_sys::window()
+        .and_then(|w| w.performance())
+        .map_or(0.0, |p| p.now())
+}
+
+fn js_error(error: impl std::fmt::Display) -> JsValue {
+    JsValue::from_str(&error.to_string())
+}
+
+impl App {
+    /// Loads job `job_id` (claiming it) and builds the renderer on `canvas`.
+    pub async fn load(
+        canvas: HtmlCanvasElement,
+        api: Api,
+        job_id: String,
+    ) -> Result<AppRef, JsValue> {
+        api.post(&format!("/jobs/{job_id}/claim"), None).await?;
+        let camera_json = api.get_text(&format!("/jobs/{job_id}/camera")).await?;
+        let camera: CameraModel = serde_json::from_str(&camera_json).map_err(js_error)?;
+        let initial_json = api.get_text(&format!("/jobs/{job_id}/initial")).await?;
+        #[derive(serde::Deserialize)]
+        struct Initial {
+            camera_from_lidar: PoseMatrix,
+        }
+        let initial: Initial = serde_json::from_str(&initial_json).map_err(js_error)?;
+        let glb = api.get_bytes(&format!("/jobs/{job_id}/mesh")).await?;
+        let mesh = read_glb(&glb).map_err(js_error)?;
+        let image = api.get_bytes(&format!("/jobs/{job_id}/image")).await?;
+        let (width, height, rgba) = decode_image(&image).await?;
+        if (width, height) != (camera.width, camera.height) {
+            return Err(js_error(format!(
+                "the image is {width}×{height} but the camera model says {}×{}",
+                camera.width, camera.height
+            )));
+        }
+        let gl = webgl2(&canvas)?;
+        let renderer = Renderer::new(gl, &mesh, &camera, &rgba)?;
+        let orbit = OrbitView::behind(&initial.camera_from_lidar.transform().inverse());
+        let calibration = Calibration::new(camera, mesh, initial.camera_from_lidar);
+        let app = Rc::new(RefCell::new(Self {
+            calibration,
+            renderer,
+            api,
+            job_id,
+            canvas,
+            socket: None,
+            orbit,
+            drag: None,
+            step_index: 1,
+            precision: false,
+            rendered_revision: 0,
+            frame_cpu_ms: VecDeque::with_capacity(FRAME_HISTORY),
+            frames_total: 0,
+            draw_calls_per_view: 0,
+            in_xr: false,
+            reconnect_pending: false,
+            connections: 0,
+        }));
+        connect(&app)?;
+        install_desktop_input(&app)?;
+        start_desktop_loop(&app);
+        Ok(app)
+    }
+
+    /// Writes what the edit stream has to send.
+    pub fn pump(&mut self) {
+        let frames = self.calibration.stream.frames_to_send(now_ms());
+        if let Some(socket) = &self.socket {
+            for frame in frames {
+                if socket.send_with_str(&frame).is_err() {
+                    break;
+                }
+            }
+        }
+    }
+
+    /// Closes the socket as a network failure would (tests cut the connection with this); the
+    /// client reconnects by itself.
+    pub fn drop_connection(&mut self) {
+        if let Some(socket) = &self.socket {
+            let _ = socket.close();
+        }
+    }
+
+    /// Rebuilds the depth map and the overlays if the pose or anchors changed.
+    pub fn sync_scene(&mut self) {
+        if self.rendered_revision == self.calibration.revision {
+            return;
+        }
+        let pose = self.calibration.pose();
+        self.renderer.set_pose(&pose);
+        let lines = self.overlay_lines();
+        let quad = self.image_quad();
+        self.renderer.set_overlays(&lines, &quad);
+        self.rendered_revision = self.calibration.revision;
+    }
+
+    /// The frustum, the lidar model and the anchors with their sight rays.
+    pub fn overlay_lines(&self) -> Vec<LineVertex> {
+        let pose = self.calibration.pose();
+        let camera = &self.calibration.camera;
+        let mut lines: Vec<LineVertex> = Vec::new();
+        push_frustum(
+            &mut lines,
+            camera,
+            &pose,
+            FRUSTUM_DEPTH_M,
+            [1.0, 0.85, 0.2, 1.0],
+        );
+        push_lidar_model(&mut lines, [0.3, 0.8, 1.0, 1.0]);
+        let solution = self.calibration.solution();
+        for (i, anchor) in self.calibration.anchors().iter().enumerate() {
+            let residual = solution.residuals_px.get(i).copied().unwrap_or(0.0);
+            let outlier = solution.outliers.get(i).copied().unwrap_or(false);
+            push_anchor(
+                &mut lines,
+                anchor,
+                &pose,
+                0.08,
+                anchor_color(residual, outlier),
+            );
+        }
+        lines
+    }
+
+    /// The camera image on the frustum's far plane.
+    pub fn image_quad(&self) -> [crate::geometry::QuadVertex; 6] {
+        image_quad(&far_plane_corners(
+            &self.calibration.camera,
+            &self.calibration.pose(),
+            FRUSTUM_DEPTH_M,
+        ))
+    }
+
+    /// The draw settings from the layer toggles.
+    pub fn view_draw(
+        &self,
+        clip_from_lidar: glam::DMat4,
+        viewport_px: [i32; 4],
+        panel: bool,
+    ) -> ViewDraw {
+        let layers = self.calibration.layers;
+        ViewDraw {
+            clip_from_lidar,
+            viewport_px,
+            projected_image: layers.projected_image,
+            points: layers.points.then_some(if layers.points_by_intensity {
+                PointColorMode::Intensity
+            } else {
+                PointColorMode::Range
+            }),
+            wireframe: layers.wireframe,
+            overlays: layers.camera_model,
+            panel,
+        }
+    }
+
+    /// Draw calls one view of `draw` costs (the benchmark reports it).
+    pub fn draw_calls(draw: &ViewDraw) -> u32 {
+        1 + u32::from(draw.points.is_some())
+            + u32::from(draw.wireframe)
+            + 2 * u32::from(draw.overlays)
+            + u32::from(draw.panel)
+    }
+
+    fn render_desktop(&mut self) {
+        let started = now_ms();
+        self.pump();
+        self.sync_scene();
+        let (width, height) = fit_canvas(&self.canvas);
+        let gl = self.renderer.gl();
+        gl.bind_framebuffer(Gl::FRAMEBUFFER, None);
+        gl.viewport(0, 0, width as i32, height as i32);
+        gl.clear_color(0.05, 0.06, 0.08, 1.0);
+        gl.clear_depth(1.0);
+        gl.clear(Gl::COLOR_BUFFER_BIT | Gl::DEPTH_BUFFER_BIT);
+        let aspect = f64::from(width) / f64::from(height.max(1));
+        let draw = self.view_draw(
+            self.orbit.clip_from_lidar(aspect),
+            [0, 0, width as i32, height as i32],
+            false,
+        );
+        self.renderer.draw(&draw);
+        self.draw_calls_per_view = Self::draw_calls(&draw);
+        self.record_frame(now_ms() - started);
+    }
+
+    /// Keeps the CPU time of one frame.
+    pub fn record_frame(&mut self, cpu_ms: f64) {
+        if self.frame_cpu_ms.len() == FRAME_HISTORY {
+            self.frame_cpu_ms.pop_front();
+        }
+        self.frame_cpu_ms.push_back(cpu_ms);
+        self.frames_total += 1;
+    }
+
+    /// The step of a nudge along `dof`, scaled by precision mode.
+    pub fn step_for(&self, dof: Dof) -> f64 {
+        let (degrees, metres) = NUDGE_STEPS[self.step_index];
+        let scale = if self.precision { PRECISION_SCALE } else { 1.0 };
+        match dof {
+            Dof::X | Dof::Y | Dof::Z => metres * scale,
+            Dof::Pitch | Dof::Yaw | Dof::Roll => degrees.to_radians() * scale,
+        }
+    }
+
+    /// Places an anchor where `ray` meets the surface.
+    pub fn anchor_at_ray(&mut self, ray: &Ray) -> Result<String, String> {
+        let (_, point) = ray
+            .hit(&self.calibration.mesh)
+            .ok_or_else(|| "no surface there: aim at the mesh".to_owned())?;
+        let result = self
+            .calibration
+            .add_anchor(point)
+            .map_err(|e| e.to_string());
+        if let Err(message) = &result {
+            self.calibration.last_error = Some(message.clone());
+        }
+        self.pump();
+        result
+    }
+
+    /// Runs a panel action (the buttons of both modes).
+    pub fn act(app: &AppRef, action: Action) {
+        let mut this = app.borrow_mut();
+        match action {
+            Action::Undo => this.calibration.undo(),
+            Action::Redo => this.calibration.redo(),
+            Action::RemoveAnchor => this.calibration.remove_last_anchor(),
+            Action::Accept => this.calibration.accept_proposal(),
+            Action::Reject => this.calibration.reject_proposal(),
+            Action::Precision => this.precision = !this.precision,
+            Action::Refine => {
+                drop(this);
+                let app = app.clone();
+                wasm_bindgen_futures::spawn_local(async move {
+                    let (api, job) = {
+                        let this = app.borrow();
+                        (this.api.clone(), this.job_id.clone())
+                    };
+                    // The server refines from its own copy of the pose: wait for the edits.
+                    wait_until_saved(&app).await;
+                    let result = api.post(&format!("/jobs/{job}/refine"), None).await;
+                    if let Err(error) = result {
+                        app.borrow_mut().calibration.last_error = error.as_string();
+                    }
+                });
+                return;
+            }
+            Action::Submit => {
+                drop(this);
+                let app = app.clone();
+                wasm_bindgen_futures::spawn_local(async move {
+                    if let Err(error) = submit(&app).await {
+                        app.borrow_mut().calibration.last_error = error.as_string();
+                    }
+                });
+                return;
+            }
+        }
+        this.pump();
+    }
+
+    /// The panel's content.
+    pub fn panel(&self) -> PanelContent {
+        let (degrees, metres) = NUDGE_STEPS[self.step_index];
+        PanelContent::of(&self.calibration, self.precision, [degrees, metres])
+    }
+}
+
+/// Waits (up to 10 s) until every edit is acknowledged.
+async fn wait_until_saved(app: &AppRef) {
+    for _ in 0..200 {
+        if app.borrow().calibration.stream.unacknowledged() == 0 {
+            return;
+        }
+        sleep_ms(50).await;
+    }
+}
+
+/// Delivers the pose the person sees, once the server holds every edit.
+pub async fn submit(app: &AppRef) -> Result<String, JsValue> {
+    wait_until_saved(app).await;
+    let (api, job, pose) = {
+        let this = app.borrow();
+        (
+            this.api.clone(),
+            this.job_id.clone(),
+            this.calibration.pose_matrix(),
+        )
+    };
+    let body = serde_json::json!({ "camera_from_lidar": pose }).to_string();
+    let answer = api
+        .post(&format!("/jobs/{job}/submit"), Some(&body))
+        .await?;
+    app.borrow_mut().calibration.last_error = Some("submitted: the vehicle has its pose".into());
+    Ok(answer)
+}
+
+/// Resolves after `ms` milliseconds.
+pub async fn sleep_ms(ms: i32) {
+    let promise = js_sys::Promise::new(&mut |resolve, _| {
+        if let Some(window) = web_sys::window() {
+            let _ = window.set_timeout_with_callback_and_timeout_and_arguments_0(&resolve, ms);
+        }
+    });
+    let _ = wasm_bindgen_futures::JsFuture::from(promise).await;
+}
+
+/// A WebGL2 context that can serve an XR session too.
+fn webgl2(canvas: &HtmlCanvasElement) -> Result<Gl, JsValue> {
+    let attributes = web_sys::WebGlContextAttributes::new();
+    attributes.set_antialias(true);
+    // readPixels after the frame (tests, screenshots) must still see it.
+    attributes.set_preserve_drawing_buffer(true);
+    attributes.set_xr_compatible(true);
+    canvas
+        .get_context_with_context_options("webgl2", &attributes)?
+        .ok_or_else(|| js_error("this browser has no WebGL2"))?
+        .dyn_into::<Gl>()
+        .map_err(|_| js_error("webgl2 context of an unexpected type"))
+}
+
+/// Matches the canvas's drawing buffer to its displayed size; returns it.
+fn fit_canvas(canvas: &HtmlCanvasElement) -> (u32, u32) {
+    let ratio = web_sys::window().map_or(1.0, |w| w.device_pixel_ratio());
+    let width = (f64::from(canvas.client_width()) * ratio).round().max(1.0) as u32;
+    let height = (f64::from(canvas.client_height()) * ratio).round().max(1.0) as u32;
+    if canvas.width() != width || canvas.height() != height {
+        canvas.set_width(width);
+        canvas.set_height(height);
+    }
+    (width, height)
+}
+
+/// Opens the edit stream; on close it schedules a reconnect.
+pub fn connect(app: &AppRef) -> Result<(), JsValue> {
+    let (url, protocols) = {
+        let this = app.borrow();
+        (
+            this.api.session_url(&this.job_id),
+            this.api.session_protocols(),
+        )
+    };
+    let socket = WebSocket::new_with_str_sequence(&url, &protocols)?;
+    let on_message = {
+        let app = app.clone();
+        Closure::<dyn FnMut(MessageEvent)>::new(move |event: MessageEvent| {
+            let Some(text) = event.data().as_string() else {
+                return;
+            };
+            let Ok(frame) = serde_json::from_str::<ServerFrame>(&text) else {
+                return;
+            };
+            let mut this = app.borrow_mut();
+            this.calibration.on_server_frame(frame);
+            this.pump();
+        })
+    };
+    socket.set_onmessage(Some(on_message.as_ref().unchecked_ref()));
+    on_message.forget();
+    let on_close = {
+        let app = app.clone();
+        let closed_socket = socket.clone();
+        Closure::<dyn FnMut()>::new(move || {
+            let mut this = app.borrow_mut();
+            // An old socket closing late must not take the current one down.
+            let is_current = this.socket.as_ref() == Some(&closed_socket);
+            if !is_current {
+                return;
+            }
+            this.calibration.stream.on_disconnected();
+            this.socket = None;
+            if this.reconnect_pending {
+                return;
+            }
+            this.reconnect_pending = true;
+            drop(this);
+            let app = app.clone();
+            wasm_bindgen_futures::spawn_local(async move {
+                sleep_ms(500).await;
+                app.borrow_mut().reconnect_pending = false;
+                if let Err(error) = connect(&app) {
+                    app.borrow_mut().calibration.last_error = error.as_string();
+                }
+            });
+        })
+    };
+    socket.set_onclose(Some(on_close.as_ref().unchecked_ref()));
+    on_close.forget();
+    let mut this = app.borrow_mut();
+    this.socket = Some(socket);
+    this.connections += 1;
+    Ok(())
+}
+
+/// The desktop loop's `requestAnimationFrame` callback (it re-requests itself).
+type FrameCallback = Closure<dyn FnMut(f64)>;
+
+fn start_desktop_loop(app: &AppRef) {
+    let callback: Rc<RefCell<Option<FrameCallback>>> = Rc::new(RefCell::new(None));
+    let next = callback.clone();
+    let app = app.clone();
+    *callback.borrow_mut() = Some(Closure::new(move |_time: f64| {
+        {
+            let mut this = app.borrow_mut();
+            if !this.in_xr {
+                this.render_desktop();
+            }
+        }
+        if let (Some(window), Some(closure)) = (web_sys::window(), next.borrow().as_ref()) {
+            let _ = window.request_animation_frame(closure.as_ref().unchecked_ref());
+        }
+    }));
+    if let (Some(window), Some(closure)) = (web_sys::window(), callback.borrow().as_ref()) {
+        let _ = window.request_animation_frame(closure.as_ref().unchecked_ref());
+    }
+}
+
+/// Pointer position in canvas CSS pixels and as NDC.
+fn pointer_ndc(canvas: &HtmlCanvasElement, x: f64, y: f64) -> (f64, f64) {
+    let width = f64::from(canvas.client_width().max(1));
+    let height = f64::from(canvas.client_height().max(1));
+    (2.0 * x / width - 1.0, 1.0 - 2.0 * y / height)
+}
+
+fn install_desktop_input(app: &AppRef) -> Result<(), JsValue> {
+    let canvas = app.borrow().canvas.clone();
+    let window = web_sys::window().ok_or_else(|| js_error("no window"))?;
+
+    let down = {
+        let app = app.clone();
+        Closure::<dyn FnMut(PointerEvent)>::new(move |event: PointerEvent| {
+            let mut this = app.borrow_mut();
+            let mode = match (event.button(), event.ctrl_key(), event.shift_key()) {
+                (2, _, false) | (0, true, false) => DragMode::RotateCamera,
+                (2, _, true) | (0, true, true) => DragMode::TranslateCamera,
+                (1, _, _) | (0, false, true) => DragMode::Pan,
+                _ => DragMode::Orbit,
+            };
+            let at = DVec2::new(event.offset_x(), event.offset_y());
+            this.drag = Some(Drag {
+                mode,
+                start_px: at,
+                last_px: at,
+                moved: false,
+            });
+            let _ = this.canvas.set_pointer_capture(event.pointer_id());
+            event.prevent_default();
+        })
+    };
+    canvas.add_event_listener_with_callback("pointerdown", down.as_ref().unchecked_ref())?;
+    down.forget();
+
+    let moved = {
+        let app = app.clone();
+        Closure::<dyn FnMut(PointerEvent)>::new(move |event: PointerEvent| {
+            let mut this = app.borrow_mut();
+            let Some(mut drag) = this.drag else { return };
+            let at = DVec2::new(event.offset_x(), event.offset_y());
+            let delta = at - drag.last_px;
+            drag.last_px = at;
+            if (at - drag.start_px).length() > CLICK_SLOP_PX {
+                drag.moved = true;
+            }
+            this.drag = Some(drag);
+            if !drag.moved {
+                return;
+            }
+            let fine = if event.alt_key() || this.precision {
+                PRECISION_SCALE
+            } else {
+                1.0
+            };
+            match drag.mode {
+                DragMode::Orbit => this.orbit.orbit(delta.x, delta.y),
+                DragMode::Pan => {
+                    let height = f64::from(this.canvas.client_height().max(1));
+                    this.orbit.pan(delta.x, delta.y, height);
+                }
+                DragMode::RotateCamera => {
+                    // About 1 mrad per pixel: the image slides with the pointer.
+                    let k = 0.001 * fine;
+                    let pose = this.calibration.pose();
+                    let turned = crate::interaction::nudge(&pose, Dof::Yaw, delta.x * k);
+                    let turned = crate::interaction::nudge(&turned, Dof::Pitch, -delta.y * k);
+                    this.calibration.ask_pose(&turned);
+                }
+                DragMode::TranslateCamera => {
+                    let k = 0.002 * fine;
+                    let pose = this.calibration.pose();
+                    let moved = crate::interaction::nudge(&pose, Dof::X, delta.x * k);
+                    let moved = crate::interaction::nudge(&moved, Dof::Y, delta.y * k);
+                    this.calibration.ask_pose(&moved);
+                }
+            }
+            this.pump();
+        })
+    };
+    canvas.add_event_listener_with_callback("pointermove", moved.as_ref().unchecked_ref())?;
+    moved.forget();
+
+    let up = {
+        let app = app.clone();
+        Closure::<dyn FnMut(PointerEvent)>::new(move |event: PointerEvent| {
+            let mut this = app.borrow_mut();
+            let Some(drag) = this.drag.take() else { return };
+            let is_click = !drag.moved && drag.mode == DragMode::Orbit && event.button() == 0;
+            if is_click {
+                let (ndc_x, ndc_y) = pointer_ndc(&this.canvas, drag.start_px.x, drag.start_px.y);
+                let aspect = f64::from(this.canvas.client_width().max(1))
+                    / f64::from(this.canvas.client_height().max(1));
+                let clip = this.orbit.clip_from_lidar(aspect);
+                if let Some(ray) = Ray::through_ndc(&clip, ndc_x, ndc_y) {
+                    let _ = this.anchor_at_ray(&ray);
+                }
+            }
+        })
+    };
+    canvas.add_event_listener_with_callback("pointerup", up.as_ref().unchecked_ref())?;
+    up.forget();
+
+    let no_menu = Closure::<dyn FnMut(web_sys::Event)>::new(|event: web_sys::Event| {
+        event.prevent_default();
+    });
+    canvas.add_event_listener_with_callback("contextmenu", no_menu.as_ref().unchecked_ref())?;
+    no_menu.forget();
+
+    let wheel = {
+        let app = app.clone();
+        Closure::<dyn FnMut(WheelEvent)>::new(move |event: WheelEvent| {
+            let mut this = app.borrow_mut();
+            let notches = -event.delta_y() / 100.0;
+            if event.alt_key() {
+                // Alt + wheel: the camera forward / back.
+                let step = this.step_for(Dof::Z) * notches;
+                this.calibration.nudge(Dof::Z, step);
+                this.pump();
+            } else {
+                this.orbit.zoom(notches);
+            }
+            event.prevent_default();
+        })
+    };
+    canvas.add_event_listener_with_callback("wheel", wheel.as_ref().unchecked_ref())?;
+    wheel.forget();
+
+    let key = {
+        let app = app.clone();
+        Closure::<dyn FnMut(KeyboardEvent)>::new(move |event: KeyboardEvent| {
+            if is_typing_target(&event) {
+                return;
+            }
+            let handled = handle_key(&app, &event.key(), event.ctrl_key() || event.meta_key());
+            if handled {
+                event.prevent_default();
+            }
+        })
+    };
+    window.add_event_listener_with_callback("keydown", key.as_ref().unchecked_ref())?;
+    key.forget();
+    Ok(())
+}
+
+fn is_typing_target(event: &KeyboardEvent) -> bool {
+    event
+        .target()
+        .and_then(|t| t.dyn_into::<web_sys::Element>().ok())
+        .is_some_and(|element| {
+            matches!(element.tag_name().as_str(), "INPUT" | "TEXTAREA" | "SELECT")
+        })
+}
+
+/// The keyboard map (README "Calibrating"): W/S forward/back, A/D left/right, R/F up/down,
+/// I/K pitch, J/L yaw, U/O roll, [ ] step, Ctrl+Z / Ctrl+Y undo/redo, Backspace removes the
+/// newest anchor, P points, N range/intensity, M wireframe, T projected image, C camera model,
+/// X precision.
+pub fn handle_key(app: &AppRef, key: &str, ctrl: bool) -> bool {
+    let nudge = |dof: Dof, sign: f64| {
+        let mut this = app.borrow_mut();
+        let step = this.step_for(dof) * sign;
+        this.calibration.nudge(dof, step);
+        this.pump();
+    };
+    match (key.to_ascii_lowercase().as_str(), ctrl) {
+        ("z", true) => App::act(app, Action::Undo),
+        ("y", true) => App::act(app, Action::Redo),
+        ("w", false) => nudge(Dof::Z, 1.0),
+        ("s", false) => nudge(Dof::Z, -1.0),
+        ("d", false) => nudge(Dof::X, 1.0),
+        ("a", false) => nudge(Dof::X, -1.0),
+        ("f", false) => nudge(Dof::Y, 1.0),
+        ("r", false) => nudge(Dof::Y, -1.0),
+        ("k", false) => nudge(Dof::Pitch, -1.0),
+        ("i", false) => nudge(Dof::Pitch, 1.0),
+        ("l", false) => nudge(Dof::Yaw, 1.0),
+        ("j", false) => nudge(Dof::Yaw, -1.0),
+        ("o", false) => nudge(Dof::Roll, 1.0),
+        ("u", false) => nudge(Dof::Roll, -1.0),
+        ("[", false) => {
+            let mut this = app.borrow_mut();
+            this.step_index = this.step_index.saturating_sub(1);
+        }
+        ("]", false) => {
+            let mut this = app.borrow_mut();
+            this.step_index = (this.step_index + 1).min(NUDGE_STEPS.len() - 1);
+        }
+        ("backspace", false) | ("delete", false) => App::act(app, Action::RemoveAnchor),
+        ("x", false) => App::act(app, Action::Precision),
+        ("p", false) => toggle(app, |l| l.points = !l.points),
+        ("n", false) => toggle(app, |l| l.points_by_intensity = !l.points_by_intensity),
+        ("m", false) => toggle(app, |l| l.wireframe = !l.wireframe),
+        ("t", false) => toggle(app, |l| l.projected_image = !l.projected_image),
+        ("c", false) => toggle(app, |l| l.camera_model = !l.camera_model),
+        _ => return false,
+    }
+    true
+}
+
+/// Changes a layer toggle.
+pub fn toggle(app: &AppRef, change: impl FnOnce(&mut crate::calibration::Layers)) {
+    change(&mut app.borrow_mut().calibration.layers);
+}

@@ -1,0 +1,434 @@
+//! The WebGL2 renderer: the mesh with the camera image projected onto it (occlusion by an R32F
+//! depth map rendered from the camera), lidar points, wireframe, the virtual camera, anchors and
+//! textured quads (the image on the frustum's far plane, the XR panel). The mesh is uploaded
+//! once; per view the frame is at most six draw calls.
+
+use glam::DMat4;
+use wasm_bindgen::JsValue;
+use web_sys::{WebGl2RenderingContext as Gl, WebGlBuffer, WebGlTexture, WebGlVertexArrayObject};
+use xrcal_shared::camera::CameraModel;
+use xrcal_shared::mesh::SurfaceMesh;
+use xrcal_shared::pose::RigidTransform;
+use xrcal_shared::render::{
+    CameraDepthUniform, ClipConvention, NormalizedWindow, OcclusionBias, PanelUniform,
+    PointColorMode, PointsUniform, ProjectionUniform, ViewUniform,
+};
+
+use crate::geometry::{LineVertex, QuadVertex};
+use crate::gl::{
+    DepthTarget, Program, UniformBuffer, buffer_with, float_attribute, gl_error, new_texture,
+    rgba_texture,
+};
+use crate::shaders;
+
+/// Where the camera does not see: a dark blue-grey, so projected image and holes read apart.
+pub const UNSEEN_COLOR: [f32; 4] = [0.23, 0.25, 0.32, 1.0];
+/// Camera-depth texels with no surface.
+const EMPTY_DEPTH_M: f32 = 3.0e38;
+/// The depth map's camera-z range, metres.
+const DEPTH_RANGE_M: [f64; 2] = [0.1, 500.0];
+/// Longest side of the depth map, texels.
+const DEPTH_MAP_MAX_SIDE: f64 = 2048.0;
+
+/// What to draw in one view.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ViewDraw {
+    /// Lidar frame → GL clip space of this view.
+    pub clip_from_lidar: DMat4,
+    /// `x, y, width, height` in framebuffer pixels.
+    pub viewport_px: [i32; 4],
+    /// Project the image (else the unseen colour everywhere).
+    pub projected_image: bool,
+    /// Draw the points, and by which quantity.
+    pub points: Option<PointColorMode>,
+    /// Draw the wireframe.
+    pub wireframe: bool,
+    /// Draw the line overlay and the image quad.
+    pub overlays: bool,
+    /// Draw the UI panel quad (XR).
+    pub panel: bool,
+}
+
+/// GPU copies of one job's scene.
+#[derive(Debug)]
+pub struct Renderer {
+    gl: Gl,
+    projection: Program,
+    camera_depth: Program,
+    points: Program,
+    lines: Program,
+    panel: Program,
+    view_uniform: UniformBuffer,
+    projection_uniform: UniformBuffer,
+    camera_depth_uniform: UniformBuffer,
+    points_uniform: UniformBuffer,
+    panel_uniform: UniformBuffer,
+    mesh_vao: WebGlVertexArrayObject,
+    num_mesh_indices: i32,
+    points_vao: WebGlVertexArrayObject,
+    num_points: i32,
+    wire_vao: WebGlVertexArrayObject,
+    num_wire_indices: i32,
+    lines_vao: WebGlVertexArrayObject,
+    lines_buffer: WebGlBuffer,
+    num_line_vertices: i32,
+    image_quad_vao: WebGlVertexArrayObject,
+    image_quad_buffer: WebGlBuffer,
+    panel_quad_vao: WebGlVertexArrayObject,
+    panel_quad_buffer: WebGlBuffer,
+    image_texture: WebGlTexture,
+    /// The XR panel's texture, once drawn.
+    panel_texture: Option<WebGlTexture>,
+    depth_target: DepthTarget,
+    depth_window: NormalizedWindow,
+    camera: CameraModel,
+    occlusion_bias: OcclusionBias,
+    range_max_m: f32,
+    intensity_max: f32,
+    unseen_color: [f32; 4],
+}
+
+fn vao(gl: &Gl) -> Result<WebGlVertexArrayObject, JsValue> {
+    let vao = gl
+        .create_vertex_array()
+        .ok_or_else(|| gl_error("create_vertex_array", ""))?;
+    gl.bind_vertex_array(Some(&vao));
+    Ok(vao)
+}
+
+fn program(gl: &Gl, name: &str) -> Result<Program, JsValue> {
+    let glsl = shaders::program(name).ok_or_else(|| gl_error("no shader named", name))?;
+    Program::new(gl, glsl)
+}
+
+impl Renderer {
+    /// Compiles the shaders and uploads the mesh and the camera image (RGBA rows, top first).
+    pub fn new(
+        gl: Gl,
+        mesh: &SurfaceMesh,
+        camera: &CameraModel,
+        image_rgba: &[u8],
+    ) -> Result<Self, JsValue> {
+        let projection = program(&gl, "projection")?;
+        let camera_depth = program(&gl, "camera_depth")?;
+        let points = program(&gl, "points")?;
+        let lines = program(&gl, "lines")?;
+        let panel = program(&gl, "panel")?;
+
+        let positions: &[u8] = bytemuck::cast_slice(&mesh.vertices_m);
+        let intensities: &[u8] = bytemuck::cast_slice(&mesh.vertex_intensities);
+        let indices: &[u8] = bytemuck::cast_slice(&mesh.triangles);
+
+        let mesh_vao = vao(&gl)?;
+        let position_buffer = buffer_with(&gl, Gl::ARRAY_BUFFER, positions, Gl::STATIC_DRAW)?;
+        float_attribute(&gl, 0, 3, 12, 0);
+        buffer_with(&gl, Gl::ELEMENT_ARRAY_BUFFER, indices, Gl::STATIC_DRAW)?;
+
+        let points_vao = vao(&gl)?;
+        gl.bind_buffer(Gl::ARRAY_BUFFER, Some(&position_buffer));
+        float_attribute(&gl, 0, 3, 12, 0);
+        gl.vertex_attrib_divisor(0, 1);
+        buffer_with(&gl, Gl::ARRAY_BUFFER, intensities, Gl::STATIC_DRAW)?;
+        float_attribute(&gl, 1, 1, 4, 0);
+        gl.vertex_attrib_divisor(1, 1);
+
+        let mut edges: Vec<[u32; 2]> = Vec::with_capacity(mesh.triangles.len() * 3);
+        for [a, b, c] in &mesh.triangles {
+            edges.extend([[*a, *b], [*b, *c], [*c, *a]]);
+        }
+        let wire_vao = vao(&gl)?;
+        gl.bind_buffer(Gl::ARRAY_BUFFER, Some(&position_buffer));
+        float_attribute(&gl, 0, 3, 12, 0);
+        buffer_with(
+            &gl,
+            Gl::ELEMENT_ARRAY_BUFFER,
+            bytemuck::cast_slice(&edges),
+            Gl::STATIC_DRAW,
+        )?;
+        // The colour is a constant attribute (location 1 disabled).
+        gl.vertex_attrib4f(1, 0.9, 0.9, 0.9, 0.35);
+
+        let line_stride = size_of::<LineVertex>() as i32;
+        let lines_vao = vao(&gl)?;
+        let lines_buffer = buffer_with(&gl, Gl::ARRAY_BUFFER, &[], Gl::DYNAMIC_DRAW)?;
+        float_attribute(&gl, 0, 3, line_stride, 0);
+        float_attribute(&gl, 1, 4, line_stride, 12);
+
+        let quad_stride = size_of::<QuadVertex>() as i32;
+        let image_quad_vao = vao(&gl)?;
+        let image_quad_buffer = buffer_with(&gl, Gl::ARRAY_BUFFER, &[], Gl::DYNAMIC_DRAW)?;
+        float_attribute(&gl, 0, 3, quad_stride, 0);
+        float_attribute(&gl, 1, 2, quad_stride, 12);
+        let panel_quad_vao = vao(&gl)?;
+        let panel_quad_buffer = buffer_with(&gl, Gl::ARRAY_BUFFER, &[], Gl::DYNAMIC_DRAW)?;
+        float_attribute(&gl, 0, 3, quad_stride, 0);
+        float_attribute(&gl, 1, 2, quad_stride, 12);
+        gl.bind_vertex_array(None);
+
+        let image_texture = rgba_texture(&gl, camera.width, camera.height, image_rgba)?;
+        let depth_window = NormalizedWindow::covering_image(camera, 0.02);
+        let extent = depth_window.max - depth_window.min;
+        let texels_per_unit = DEPTH_MAP_MAX_SIDE / extent.x.max(extent.y);
+        let depth_target = DepthTarget::new(
+            &gl,
+            (extent.x * texels_per_unit).round().max(1.0) as u32,
+            (extent.y * texels_per_unit).round().max(1.0) as u32,
+        )?;
+        let range_max_m = mesh
+            .vertices_m
+            .iter()
+            .map(|v| (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt())
+            .fold(1.0_f32, f32::max)
+            .min(80.0);
+        let intensity_max = mesh
+            .vertex_intensities
+            .iter()
+            .copied()
+            .fold(1e-3_f32, f32::max);
+
+        Ok(Self {
+            view_uniform: UniformBuffer::new(&gl, 0, 0)?,
+            projection_uniform: UniformBuffer::new(&gl, 1, 0)?,
+            camera_depth_uniform: UniformBuffer::new(&gl, 0, 0)?,
+            points_uniform: UniformBuffer::new(&gl, 1, 0)?,
+            panel_uniform: UniformBuffer::new(&gl, 1, 0)?,
+            projection,
+            camera_depth,
+            points,
+            lines,
+            panel,
+            mesh_vao,
+            num_mesh_indices: (mesh.triangles.len() * 3) as i32,
+            points_vao,
+            num_points: mesh.vertices_m.len() as i32,
+            wire_vao,
+            num_wire_indices: (edges.len() * 2) as i32,
+            lines_vao,
+            lines_buffer,
+            num_line_vertices: 0,
+            image_quad_vao,
+            image_quad_buffer,
+            panel_quad_vao,
+            panel_quad_buffer,
+            image_texture,
+            panel_texture: None,
+            depth_target,
+            depth_window,
+            camera: *camera,
+            occlusion_bias: OcclusionBias::default(),
+            range_max_m,
+            intensity_max,
+            unseen_color: UNSEEN_COLOR,
+            gl,
+        })
+    }
+
+    /// The WebGL context.
+    pub fn gl(&self) -> &Gl {
+        &self.gl
+    }
+
+    /// The colour of surface the camera does not see (applies from the next [`Self::set_pose`]).
+    pub fn set_unseen_color(&mut self, color: [f32; 4]) {
+        self.unseen_color = color;
+    }
+
+    /// Sets the pose the image is projected with: re-renders the depth map from the camera.
+    pub fn set_pose(&mut self, camera_from_lidar: &RigidTransform) {
+        let gl = &self.gl;
+        self.projection_uniform.write(
+            gl,
+            &ProjectionUniform::new(
+                &self.camera,
+                camera_from_lidar,
+                &self.depth_window,
+                self.occlusion_bias,
+                self.unseen_color,
+            ),
+        );
+        self.camera_depth_uniform.write(
+            gl,
+            &CameraDepthUniform::new(
+                camera_from_lidar,
+                &self.depth_window,
+                DEPTH_RANGE_M[0],
+                DEPTH_RANGE_M[1],
+                ClipConvention::GlTexture,
+            ),
+        );
+        gl.bind_framebuffer(Gl::FRAMEBUFFER, Some(&self.depth_target.framebuffer));
+        gl.viewport(
+            0,
+            0,
+            self.depth_target.width as i32,
+            self.depth_target.height as i32,
+        );
+        gl.disable(Gl::BLEND);
+        gl.enable(Gl::DEPTH_TEST);
+        gl.depth_func(Gl::LESS);
+        gl.depth_mask(true);
+        gl.clear_bufferfv_with_f32_array(Gl::COLOR, 0, &[EMPTY_DEPTH_M, 0.0, 0.0, 0.0]);
+        gl.clear_bufferfi(Gl::DEPTH_STENCIL, 0, 1.0, 0);
+        self.camera_depth.use_program(gl);
+        self.camera_depth_uniform.bind(gl);
+        gl.bind_vertex_array(Some(&self.mesh_vao));
+        gl.draw_elements_with_i32(Gl::TRIANGLES, self.num_mesh_indices, Gl::UNSIGNED_INT, 0);
+        gl.bind_vertex_array(None);
+        gl.bind_framebuffer(Gl::FRAMEBUFFER, None);
+    }
+
+    /// Replaces the line overlay (frustum, lidar model, anchors) and the image quad.
+    pub fn set_overlays(&mut self, lines: &[LineVertex], image_quad: &[QuadVertex; 6]) {
+        let gl = &self.gl;
+        gl.bind_buffer(Gl::ARRAY_BUFFER, Some(&self.lines_buffer));
+        gl.buffer_data_with_u8_array(
+            Gl::ARRAY_BUFFER,
+            bytemuck::cast_slice(lines),
+            Gl::DYNAMIC_DRAW,
+        );
+        self.num_line_vertices = lines.len() as i32;
+        gl.bind_buffer(Gl::ARRAY_BUFFER, Some(&self.image_quad_buffer));
+        gl.buffer_data_with_u8_array(
+            Gl::ARRAY_BUFFER,
+            bytemuck::cast_slice(image_quad),
+            Gl::DYNAMIC_DRAW,
+        );
+    }
+
+    /// Replaces the XR panel's texture with what `canvas` shows (uploaded straight from the
+    /// canvas, no copy through wasm) and moves its quad (lidar frame).
+    pub fn set_panel(
+        &mut self,
+        canvas: &web_sys::HtmlCanvasElement,
+        quad: &[QuadVertex; 6],
+    ) -> Result<(), JsValue> {
+        let gl = &self.gl;
+        let texture = match &self.panel_texture {
+            Some(texture) => texture.clone(),
+            None => new_texture(gl, Gl::LINEAR)?,
+        };
+        gl.bind_texture(Gl::TEXTURE_2D, Some(&texture));
+        gl.tex_image_2d_with_u32_and_u32_and_html_canvas_element(
+            Gl::TEXTURE_2D,
+            0,
+            Gl::RGBA8 as i32,
+            Gl::RGBA,
+            Gl::UNSIGNED_BYTE,
+            canvas,
+        )?;
+        self.panel_texture = Some(texture);
+        self.move_panel(quad);
+        Ok(())
+    }
+
+    /// Moves the XR panel's quad (the world moved) without redrawing its texture.
+    pub fn move_panel(&self, quad: &[QuadVertex; 6]) {
+        let gl = &self.gl;
+        gl.bind_buffer(Gl::ARRAY_BUFFER, Some(&self.panel_quad_buffer));
+        gl.buffer_data_with_u8_array(
+            Gl::ARRAY_BUFFER,
+            bytemuck::cast_slice(quad),
+            Gl::DYNAMIC_DRAW,
+        );
+    }
+
+    /// Draws one view into the bound framebuffer (the caller clears it).
+    pub fn draw(&self, view: &ViewDraw) {
+        let gl = &self.gl;
+        let [x, y, width, height] = view.viewport_px;
+        gl.viewport(x, y, width, height);
+        gl.enable(Gl::DEPTH_TEST);
+        gl.depth_func(Gl::LEQUAL);
+        gl.depth_mask(true);
+        gl.disable(Gl::CULL_FACE);
+        gl.disable(Gl::BLEND);
+        self.view_uniform
+            .write(gl, &ViewUniform::new(view.clip_from_lidar));
+
+        // 1. The surface, with the image projected (or untextured).
+        self.projection.use_program(gl);
+        self.view_uniform.bind(gl);
+        self.projection_uniform.bind(gl);
+        self.projection.bind_texture(gl, 1, 1, &self.image_texture);
+        self.projection
+            .bind_texture(gl, 1, 3, &self.depth_target.texture);
+        gl.bind_vertex_array(Some(&self.mesh_vao));
+        if view.projected_image {
+            gl.draw_elements_with_i32(Gl::TRIANGLES, self.num_mesh_indices, Gl::UNSIGNED_INT, 0);
+        } else {
+            // The mesh without the image: the lines program with a constant grey.
+            self.lines.use_program(gl);
+            self.view_uniform.bind(gl);
+            gl.disable_vertex_attrib_array(1);
+            gl.vertex_attrib4f(1, 0.55, 0.57, 0.62, 1.0);
+            gl.draw_elements_with_i32(Gl::TRIANGLES, self.num_mesh_indices, Gl::UNSIGNED_INT, 0);
+        }
+
+        gl.enable(Gl::BLEND);
+        gl.blend_func(Gl::SRC_ALPHA, Gl::ONE_MINUS_SRC_ALPHA);
+
+        // 2. Points.
+        if let Some(mode) = view.points {
+            self.points.use_program(gl);
+            self.view_uniform.bind(gl);
+            let (ramp_min, ramp_max) = match mode {
+                PointColorMode::Range => (0.0, self.range_max_m),
+                PointColorMode::Intensity => (0.0, self.intensity_max),
+            };
+            self.points_uniform.write(
+                gl,
+                &PointsUniform {
+                    viewport_size_px: [width as f32, height as f32],
+                    point_size_px: 3.0,
+                    color_mode: mode as u32,
+                    ramp_min,
+                    ramp_max,
+                    opacity: 1.0,
+                    _padding: 0.0,
+                },
+            );
+            gl.bind_vertex_array(Some(&self.points_vao));
+            gl.draw_arrays_instanced(Gl::TRIANGLES, 0, 6, self.num_points);
+        }
+
+        // 3. Wireframe.
+        if view.wireframe {
+            self.lines.use_program(gl);
+            self.view_uniform.bind(gl);
+            gl.bind_vertex_array(Some(&self.wire_vao));
+            gl.vertex_attrib4f(1, 0.9, 0.9, 0.9, 0.35);
+            gl.draw_elements_with_i32(Gl::LINES, self.num_wire_indices, Gl::UNSIGNED_INT, 0);
+        }
+
+        // 4. Frustum, lidar model, anchors.
+        if view.overlays && self.num_line_vertices > 0 {
+            self.lines.use_program(gl);
+            self.view_uniform.bind(gl);
+            gl.bind_vertex_array(Some(&self.lines_vao));
+            gl.draw_arrays(Gl::LINES, 0, self.num_line_vertices);
+        }
+
+        // 5. The image on the frustum's far plane, 6. the panel.
+        self.panel.use_program(gl);
+        self.view_uniform.bind(gl);
+        if view.overlays {
+            self.panel_uniform.write(
+                gl,
+                &PanelUniform {
+                    tint: [1.0, 1.0, 1.0, 0.85],
+                },
+            );
+            self.panel.bind_texture(gl, 1, 1, &self.image_texture);
+            gl.bind_vertex_array(Some(&self.image_quad_vao));
+            gl.draw_arrays(Gl::TRIANGLES, 0, 6);
+        }
+        if let (true, Some(panel_texture)) = (view.panel, &self.panel_texture) {
+            self.panel_uniform
+                .write(gl, &PanelUniform { tint: [1.0; 4] });
+            self.panel.bind_texture(gl, 1, 1, panel_texture);
+            gl.bind_vertex_array(Some(&self.panel_quad_vao));
+            gl.draw_arrays(Gl::TRIANGLES, 0, 6);
+        }
+        gl.bind_vertex_array(None);
+    }
+}

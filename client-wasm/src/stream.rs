@@ -1,0 +1,296 @@
+//! The client half of the edit stream (INTERFACES.md): numbers edits, coalesces pose edits, keeps
+//! every edit until the server acknowledges it and resends what is unacknowledged after a
+//! reconnect. Pure bookkeeping, no IO: the WebSocket code feeds it events and sends what
+//! [`EditStream::frames_to_send`] returns, so the rules are tested natively.
+
+use std::collections::VecDeque;
+
+use xrcal_shared::protocol::{ClientFrame, Edit, SessionSnapshot};
+
+/// At most this many pose edits per second reach the server (INTERFACES.md: ~30).
+pub const MAX_POSE_EDITS_PER_SECOND: f64 = 30.0;
+
+/// What the indicator shows.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum StreamStatus {
+    /// No connection (yet, or lost): edits are kept and sent after the reconnect.
+    Offline,
+    /// Connected, edits on the way or not yet durable.
+    Saving,
+    /// Connected, every edit is durable.
+    Saved,
+}
+
+impl StreamStatus {
+    /// The indicator's words.
+    pub fn label(self) -> &'static str {
+        match self {
+            Self::Offline => "offline: edits kept, reconnecting",
+            Self::Saving => "saving…",
+            Self::Saved => "saved",
+        }
+    }
+}
+
+/// The numbering, queue and resend state of one session's edits.
+#[derive(Debug, Default)]
+pub struct EditStream {
+    /// Edits numbered but not acknowledged, in `seq` order.
+    unacked: VecDeque<ClientFrame>,
+    /// The newest pose not numbered yet (coalescing: a newer one replaces it).
+    pending_pose: Option<Edit>,
+    /// The highest `seq` the server holds durably.
+    acked: u64,
+    /// The highest `seq` written on the current connection.
+    sent_up_to: u64,
+    /// When the last pose edit was numbered, milliseconds.
+    last_pose_ms: Option<f64>,
+    /// Whether a connection is open and its state received.
+    connected: bool,
+}
+
+impl EditStream {
+    /// An empty stream, offline.
+    pub fn new() -> Self {
+        Self::default()
+    }
+
+    /// Queues an edit. Pose edits are coalesced: only the newest pose between two sends goes
+    /// out. Any other edit first numbers a pending pose, so the order is kept.
+    pub fn push(&mut self, edit: Edit) {
+        if matches!(edit, Edit::SetPose { .. }) {
+            self.pending_pose = Some(edit);
+            return;
+        }
+        if let Some(pose) = self.pending_pose.take() {
+            self.number(pose);
+        }
+        self.number(edit);
+    }
+
+    fn next_seq(&self) -> u64 {
+        self.unacked.back().map_or(self.acked, |frame| frame.seq) + 1
+    }
+
+    fn number(&mut self, edit: Edit) {
+        let seq = self.next_seq();
+        self.unacked.push_back(ClientFrame { seq, edit });
+    }
+
+    /// The frames to write now (JSON text): the pending pose if the rate allows, and every
+    /// numbered edit not yet written on this connection. Nothing while offline.
+    pub fn frames_to_send(&mut self, now_ms: f64) -> Vec<String> {
+        let pose_interval_ms = 1000.0 / MAX_POSE_EDITS_PER_SECOND;
+        let pose_is_due = self
+            .last_pose_ms
+            .is_none_or(|last| now_ms - last >= pose_interval_ms);
+        if pose_is_due
+            && self.connected
+            && let Some(pose) = self.pending_pose.take()
+        {
+            self.number(pose);
+            self.last_pose_ms = Some(now_ms);
+        }
+        if !self.connected {
+            return Vec::new();
+        }
+        let mut frames = Vec::new();
+        for frame in &self.unacked {
+            if frame.seq > self.sent_up_to {
+                // Serialising our own protocol types cannot fail.
+                if let Ok(text) = serde_json::to_string(frame) {
+                    frames.push(text);
+                }
+                self.sent_up_to = frame.seq;
+            }
+        }
+        frames
+    }
+
+    /// `{"ack": seq}`: everything up to `seq` is durable.
+    pub fn on_ack(&mut self, seq: u64) {
+        self.acked = self.acked.max(seq);
+        while self.unacked.front().is_some_and(|f| f.seq <= seq) {
+            self.unacked.pop_front();
+        }
+    }
+
+    /// `{"state": …}` (on connect, after undo/redo, after a refusal): the server holds
+    /// `last_seq`. Edits it holds are dropped; the rest are renumbered to follow it and sent
+    /// again. Returns the edits still to come, which the caller replays on the snapshot.
+    pub fn on_state(&mut self, snapshot: &SessionSnapshot) -> Vec<Edit> {
+        self.connected = true;
+        self.on_ack(snapshot.last_seq);
+        self.acked = snapshot.last_seq;
+        let mut seq = snapshot.last_seq;
+        for frame in &mut self.unacked {
+            seq += 1;
+            frame.seq = seq;
+        }
+        self.sent_up_to = snapshot.last_seq;
+        let mut later: Vec<Edit> = self.unacked.iter().map(|f| f.edit.clone()).collect();
+        later.extend(self.pending_pose.clone());
+        later
+    }
+
+    /// `{"error": {"code": "bad_edit"}}`: the first unacknowledged edit was refused (it used
+    /// no seq); it is dropped. The state the server sends next renumbers the rest.
+    pub fn on_refused(&mut self) {
+        self.unacked.pop_front();
+    }
+
+    /// The connection closed: what was written but not acknowledged is written again after
+    /// the reconnect.
+    pub fn on_disconnected(&mut self) {
+        self.connected = false;
+        self.sent_up_to = self.acked;
+    }
+
+    /// For the indicator.
+    pub fn status(&self) -> StreamStatus {
+        if !self.connected {
+            StreamStatus::Offline
+        } else if self.unacked.is_empty() && self.pending_pose.is_none() {
+            StreamStatus::Saved
+        } else {
+            StreamStatus::Saving
+        }
+    }
+
+    /// Edits not durable yet (numbered or pending).
+    pub fn unacknowledged(&self) -> usize {
+        self.unacked.len() + usize::from(self.pending_pose.is_some())
+    }
+
+    /// The highest acknowledged `seq`.
+    pub fn acked(&self) -> u64 {
+        self.acked
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use xrcal_shared::pose::{PoseMatrix, RigidTransform};
+
+    fn pose(x: f64) -> Edit {
+        let transform =
+            RigidTransform::from_rotation_vector(glam::DVec3::ZERO, glam::DVec3::new(x, 0.0, 0.0));
+        Edit::SetPose {
+            camera_from_lidar: PoseMatrix::from(transform),
+        }
+    }
+
+    fn seqs(frames: &[String]) -> Vec<u64> {
+        frames
+            .iter()
+            .map(|f| {
+                serde_json::from_str::<ClientFrame>(f)
+                    .map(|c| c.seq)
+                    .unwrap_or(0)
+            })
+            .collect()
+    }
+
+    fn snapshot(last_seq: u64) -> SessionSnapshot {
+        SessionSnapshot {
+            last_seq,
+            camera_from_lidar: PoseMatrix::from(RigidTransform::IDENTITY),
+            anchors: Vec::new(),
+            can_undo: false,
+            can_redo: false,
+        }
+    }
+
+    #[test]
+    fn poses_are_coalesced_to_the_rate_limit() {
+        let mut stream = EditStream::new();
+        stream.on_state(&snapshot(0));
+        let mut sent = Vec::new();
+        // 300 pose edits over one second, one every 3.33 ms.
+        for i in 0..300 {
+            let now = f64::from(i) * 1000.0 / 300.0;
+            stream.push(pose(f64::from(i)));
+            sent.extend(stream.frames_to_send(now));
+        }
+        assert!(
+            (29..=31).contains(&sent.len()),
+            "{} pose frames in one second",
+            sent.len()
+        );
+        assert_eq!(seqs(&sent), (1..=sent.len() as u64).collect::<Vec<_>>());
+        // The newest pose goes out once the interval has passed.
+        sent = stream.frames_to_send(2000.0);
+        let last: ClientFrame = serde_json::from_str(&sent[0]).unwrap_or(ClientFrame {
+            seq: 0,
+            edit: Edit::Undo {},
+        });
+        assert_eq!(last.edit, pose(299.0));
+    }
+
+    #[test]
+    fn other_edits_keep_their_order_after_a_pending_pose() {
+        let mut stream = EditStream::new();
+        stream.on_state(&snapshot(4));
+        assert_eq!(seqs(&stream.frames_to_send(0.0)), Vec::<u64>::new());
+        stream.push(pose(1.0));
+        stream.frames_to_send(0.0);
+        stream.push(pose(2.0));
+        stream.push(Edit::Undo {});
+        let frames = stream.frames_to_send(1.0);
+        assert_eq!(
+            seqs(&frames),
+            [6, 7],
+            "the pending pose goes before the undo"
+        );
+        assert!(frames[1].contains("undo"));
+    }
+
+    #[test]
+    fn unacknowledged_edits_are_resent_after_a_reconnect_without_gaps() {
+        let mut stream = EditStream::new();
+        stream.on_state(&snapshot(0));
+        for _ in 0..5 {
+            stream.push(Edit::Redo {});
+        }
+        assert_eq!(seqs(&stream.frames_to_send(0.0)), [1, 2, 3, 4, 5]);
+        stream.on_ack(2);
+        assert_eq!(stream.status(), StreamStatus::Saving);
+        stream.on_disconnected();
+        // Edits made while offline are kept.
+        stream.push(Edit::Undo {});
+        assert!(stream.frames_to_send(10.0).is_empty());
+        assert_eq!(stream.status(), StreamStatus::Offline);
+        // The server got 3 before the cut (its ack was lost).
+        let replay = stream.on_state(&snapshot(3));
+        assert_eq!(replay.len(), 3);
+        assert_eq!(seqs(&stream.frames_to_send(20.0)), [4, 5, 6]);
+        stream.on_ack(6);
+        assert_eq!(stream.status(), StreamStatus::Saved);
+        assert_eq!(stream.acked(), 6);
+    }
+
+    #[test]
+    fn a_refused_edit_is_dropped_and_the_rest_renumbered() {
+        let mut stream = EditStream::new();
+        stream.on_state(&snapshot(10));
+        stream.push(Edit::Undo {});
+        stream.push(Edit::Redo {});
+        assert_eq!(seqs(&stream.frames_to_send(0.0)), [11, 12]);
+        // 11 refused; the server then says it is at 10 and ignored 12 as a gap.
+        stream.on_refused();
+        let replay = stream.on_state(&snapshot(10));
+        assert_eq!(replay, [Edit::Redo {}]);
+        assert_eq!(seqs(&stream.frames_to_send(1.0)), [11]);
+    }
+
+    #[test]
+    fn a_fresh_client_continues_the_servers_numbering() {
+        let mut stream = EditStream::new();
+        stream.push(pose(3.0));
+        assert_eq!(stream.status(), StreamStatus::Offline);
+        let replay = stream.on_state(&snapshot(41));
+        assert_eq!(replay, [pose(3.0)], "the pending pose is replayed locally");
+        assert_eq!(seqs(&stream.frames_to_send(0.0)), [42]);
+    }
+}

@@ -1,0 +1,303 @@
+//! What the pages call: [`start`] loads a job into a canvas and returns a [`Client`]; the
+//! calibration page's buttons, panel and tests go through its methods. [`self_test`] renders the
+//! synthetic wall-and-pole scene and compares it with the CPU reference.
+
+use serde_json::json;
+use wasm_bindgen::prelude::*;
+use web_sys::{HtmlCanvasElement, WebGl2RenderingContext as Gl};
+use xrcal_shared::render::reference::{ProjectionReference, ReferenceViewer, render_reference};
+use xrcal_shared::render::test_scene;
+use xrcal_shared::render::{ClipConvention, NormalizedWindow, OcclusionBias};
+
+use crate::app::{App, AppRef, handle_key, submit};
+use crate::net::Api;
+use crate::panel::Action;
+use crate::renderer::{Renderer, ViewDraw};
+
+/// A running calibration client.
+#[wasm_bindgen]
+pub struct Client {
+    app: AppRef,
+}
+
+/// Loads job `job_id` from the service at `origin` with a staff `token`, claims it, and runs
+/// the client in `canvas`.
+#[wasm_bindgen]
+pub async fn start(
+    canvas: HtmlCanvasElement,
+    origin: String,
+    job_id: String,
+    token: String,
+) -> Result<Client, JsValue> {
+    let app = App::load(canvas, Api { origin, token }, job_id).await?;
+    Ok(Client { app })
+}
+
+/// Whether the browser offers `immersive-vr`.
+#[wasm_bindgen]
+pub async fn xr_supported() -> bool {
+    crate::xr::is_supported().await
+}
+
+fn action_named(name: &str) -> Option<Action> {
+    Some(match name {
+        "undo" => Action::Undo,
+        "redo" => Action::Redo,
+        "remove_anchor" => Action::RemoveAnchor,
+        "refine" => Action::Refine,
+        "accept" => Action::Accept,
+        "reject" => Action::Reject,
+        "precision" => Action::Precision,
+        "submit" => Action::Submit,
+        _ => return None,
+    })
+}
+
+#[wasm_bindgen]
+impl Client {
+    /// The panel's content as JSON (the page renders it).
+    pub fn panel_json(&self) -> String {
+        serde_json::to_string(&self.app.borrow().panel()).unwrap_or_default()
+    }
+
+    /// Runs a panel button by its snake_case name (`undo`, `refine`, `submit`, …).
+    pub fn act(&self, action: &str) -> Result<(), JsValue> {
+        let action = action_named(action)
+            .ok_or_else(|| JsValue::from_str(&format!("no action named {action}")))?;
+        App::act(&self.app, action);
+        Ok(())
+    }
+
+    /// A key press as the page's keyboard handler sees it; true if it was used.
+    pub fn key(&self, key: &str, ctrl: bool) -> bool {
+        handle_key(&self.app, key, ctrl)
+    }
+
+    /// Sets a layer toggle: `projected_image`, `points`, `points_by_intensity`, `wireframe`,
+    /// `camera_model`.
+    pub fn set_layer(&self, name: &str, on: bool) -> Result<(), JsValue> {
+        let mut app = self.app.borrow_mut();
+        let layers = &mut app.calibration.layers;
+        match name {
+            "projected_image" => layers.projected_image = on,
+            "points" => layers.points = on,
+            "points_by_intensity" => layers.points_by_intensity = on,
+            "wireframe" => layers.wireframe = on,
+            "camera_model" => layers.camera_model = on,
+            _ => return Err(JsValue::from_str(&format!("no layer named {name}"))),
+        }
+        Ok(())
+    }
+
+    /// Enters the immersive session (a promise).
+    pub fn enter_xr(&self) -> js_sys::Promise {
+        let app = self.app.clone();
+        wasm_bindgen_futures::future_to_promise(async move {
+            crate::xr::enter(&app).await?;
+            Ok(JsValue::UNDEFINED)
+        })
+    }
+
+    /// Whether an immersive session runs.
+    pub fn in_xr(&self) -> bool {
+        self.app.borrow().in_xr
+    }
+
+    /// Ends the immersive session.
+    pub fn exit_xr(&self) {
+        crate::xr::exit();
+    }
+
+    /// Submits the current pose once every edit is durable (a promise of the job's JSON).
+    pub fn submit(&self) -> js_sys::Promise {
+        let app = self.app.clone();
+        wasm_bindgen_futures::future_to_promise(async move {
+            let answer = submit(&app).await?;
+            Ok(JsValue::from_str(&answer))
+        })
+    }
+
+    /// Closes the WebSocket as a network failure would; the client reconnects by itself.
+    pub fn drop_connection(&self) {
+        self.app.borrow_mut().drop_connection();
+    }
+
+    /// The state as JSON, for tests and diagnosis: pose, anchors with residuals, the edit
+    /// stream, frame costs, XR.
+    pub fn debug_state(&self) -> String {
+        let app = self.app.borrow();
+        let calibration = &app.calibration;
+        let solution = calibration.solution();
+        let mut frame_ms: Vec<f64> = app.frame_cpu_ms.iter().copied().collect();
+        frame_ms.sort_by(f64::total_cmp);
+        let quantile = |q: f64| {
+            if frame_ms.is_empty() {
+                None
+            } else {
+                let index = ((frame_ms.len() - 1) as f64 * q).round() as usize;
+                Some(frame_ms[index])
+            }
+        };
+        let xr = crate::xr::XR_STATE.with(|state| {
+            state.borrow().as_ref().map(|state| {
+                let state = state.borrow();
+                json!({
+                    "frames": state.frames,
+                    "views_last_frame": state.views_last_frame,
+                    "camera_grabbed": state.camera_grab.is_some(),
+                    "world_scale": state.world.scale,
+                    "floor_from_lidar": state.world.floor_from_lidar().to_cols_array(),
+                    "buttons": state.panel_button_centres().iter().map(|(action, centre)| json!({
+                        "action": action,
+                        "centre_floor_m": centre.to_array(),
+                    })).collect::<Vec<_>>(),
+                })
+            })
+        });
+        json!({
+            "camera_from_lidar": calibration.pose_matrix(),
+            "anchors": calibration.anchors(),
+            "residuals_px": solution.residuals_px,
+            "dof_left": solution.dof_left,
+            "status": calibration.stream.status().label(),
+            "unacknowledged": calibration.stream.unacknowledged(),
+            "acked": calibration.stream.acked(),
+            "has_state": calibration.has_state,
+            "connections": app.connections,
+            "precision": app.precision,
+            "in_xr": app.in_xr,
+            "last_error": calibration.last_error,
+            "proposal": calibration.proposal,
+            "mesh": {
+                "vertices": calibration.mesh.vertices_m.len(),
+                "triangles": calibration.mesh.triangles.len(),
+            },
+            "frames": {
+                "count": frame_ms.len(),
+                "total": app.frames_total,
+                "cpu_ms_median": quantile(0.5),
+                "cpu_ms_p95": quantile(0.95),
+                "draw_calls_per_view": app.draw_calls_per_view,
+            },
+            "xr": xr,
+        })
+        .to_string()
+    }
+
+    /// Where a lidar-frame point appears on the canvas in the desktop view, CSS pixels (tests
+    /// aim the mouse with it); `null` if behind the viewer.
+    pub fn screen_of(&self, x: f64, y: f64, z: f64) -> Option<Vec<f64>> {
+        let app = self.app.borrow();
+        let width = f64::from(app.canvas.client_width().max(1));
+        let height = f64::from(app.canvas.client_height().max(1));
+        let clip = app.orbit.clip_from_lidar(width / height) * glam::DVec4::new(x, y, z, 1.0);
+        (clip.w > 0.0).then(|| {
+            vec![
+                (clip.x / clip.w + 1.0) / 2.0 * width,
+                (1.0 - clip.y / clip.w) / 2.0 * height,
+            ]
+        })
+    }
+}
+
+/// Renders the synthetic wall-and-pole scene with this browser's WebGL2 into `canvas` (which
+/// it sizes to the viewer) for each distortion model, reads the picture back with `readPixels`
+/// and compares it with the CPU reference: the JSON has the counts per model.
+#[wasm_bindgen]
+pub fn self_test(canvas: &HtmlCanvasElement) -> Result<String, JsValue> {
+    use wasm_bindgen::JsCast as _;
+    let (viewer, viewer_from_lidar) = test_scene::viewer();
+    canvas.set_width(viewer.width);
+    canvas.set_height(viewer.height);
+    let attributes = web_sys::WebGlContextAttributes::new();
+    // Multisampling would blend silhouette pixels the reference keeps sharp.
+    attributes.set_antialias(false);
+    attributes.set_preserve_drawing_buffer(true);
+    let gl: Gl = canvas
+        .get_context_with_context_options("webgl2", &attributes)?
+        .ok_or_else(|| JsValue::from_str("no WebGL2"))?
+        .unchecked_into();
+    let mesh = test_scene::wall_and_pole();
+    let camera_image = test_scene::block_image();
+    let [near_m, far_m] = test_scene::VIEWER_DEPTH_RANGE_M;
+    let clip_from_viewer = NormalizedWindow::of_pinhole_image(&viewer).clip_from_camera(
+        near_m,
+        far_m,
+        ClipConvention::GlCanvas,
+    );
+    let mut results = Vec::new();
+    for (distortion, focal_length_px) in test_scene::distortions() {
+        let camera = test_scene::camera(distortion, focal_length_px);
+        let camera_from_lidar = test_scene::camera_from_lidar();
+        let mut renderer = Renderer::new(gl.clone(), &mesh, &camera, camera_image.as_raw())?;
+        renderer.set_unseen_color(test_scene::UNSEEN_COLOR);
+        renderer.set_pose(&camera_from_lidar);
+        gl.bind_framebuffer(Gl::FRAMEBUFFER, None);
+        let [r, g, b, a] = test_scene::BACKGROUND_COLOR;
+        gl.clear_color(r, g, b, a);
+        gl.clear_depth(1.0);
+        gl.clear(Gl::COLOR_BUFFER_BIT | Gl::DEPTH_BUFFER_BIT);
+        renderer.draw(&ViewDraw {
+            clip_from_lidar: clip_from_viewer * viewer_from_lidar.to_mat4(),
+            viewport_px: [0, 0, viewer.width as i32, viewer.height as i32],
+            projected_image: true,
+            points: None,
+            wireframe: false,
+            overlays: false,
+            panel: false,
+        });
+        let (width, height) = (viewer.width, viewer.height);
+        let mut rows = vec![0_u8; (width * height * 4) as usize];
+        gl.read_pixels_with_opt_u8_array(
+            0,
+            0,
+            width as i32,
+            height as i32,
+            Gl::RGBA,
+            Gl::UNSIGNED_BYTE,
+            Some(&mut rows),
+        )?;
+        // readPixels starts at the bottom row.
+        let stride = (width * 4) as usize;
+        let mut top_first = Vec::with_capacity(rows.len());
+        for row in rows.chunks_exact(stride).rev() {
+            top_first.extend_from_slice(row);
+        }
+        let picture = image::RgbaImage::from_raw(width, height, top_first)
+            .ok_or_else(|| JsValue::from_str("readPixels size"))?;
+        let projection = ProjectionReference {
+            camera: &camera,
+            camera_from_lidar,
+            occlusion_bias: OcclusionBias::default(),
+            mesh: &mesh,
+        };
+        let reference = render_reference(
+            &ReferenceViewer {
+                camera: &viewer,
+                viewer_from_lidar,
+                near_m,
+                far_m,
+            },
+            &projection,
+        );
+        let comparison = test_scene::compare(&picture, &reference, &camera_image);
+        results.push(json!({
+            "model": camera.distortion.ros_model_name(),
+            "pixels": comparison.num_pixels,
+            "mismatched": comparison.num_mismatched,
+            "exact": comparison.num_exact,
+            "max_channel_difference": comparison.max_channel_difference,
+            "textured": comparison.num_textured,
+            "occluded": comparison.num_occluded,
+            "occluded_mismatched": comparison.num_occluded_mismatched,
+            "outside_image": comparison.num_outside_image,
+            "background": comparison.num_background,
+        }));
+    }
+    let renderer_name = gl
+        .get_parameter(Gl::RENDERER)
+        .ok()
+        .and_then(|v| v.as_string())
+        .unwrap_or_default();
+    Ok(json!({ "renderer": renderer_name, "results": results }).to_string())
+}
