@@ -21,8 +21,8 @@ use xrcal_shared::render::PointColorMode;
 
 use crate::calibration::Calibration;
 use crate::geometry::{
-    LineVertex, anchor_color, far_plane_corners, image_quad, push_anchor, push_frustum,
-    push_lidar_model,
+    LineVertex, anchor_color, far_plane_corners, frame_from_pixel, hud_clip_from_pixel, image_quad,
+    overlay_points, push_anchor, push_frustum, push_lidar_model,
 };
 use crate::interaction::{Dof, OrbitView, Ray};
 use crate::net::{Api, decode_image};
@@ -78,8 +78,15 @@ pub struct App {
     /// Hand / mouse motion scaled by [`PRECISION_SCALE`].
     pub precision: bool,
     rendered_revision: u64,
+    /// What the overlay's points were projected for: (revision, by intensity).
+    overlay_projected: Option<(u64, bool)>,
     /// CPU milliseconds of recent frames (render and input handling in wasm).
     pub frame_cpu_ms: VecDeque<f64>,
+    /// The same for the frames in which the pose or anchors changed (solver, depth map,
+    /// overlays): what a drag costs.
+    pub changed_frame_cpu_ms: VecDeque<f64>,
+    /// Whether this frame re-rendered the scene (set by [`Self::sync_scene`]).
+    frame_changed_scene: bool,
     /// Frames rendered so far (desktop and XR).
     pub frames_total: u64,
     /// Draw calls of the last frame, per view.
@@ -147,7 +154,10 @@ impl App {
             step_index: 1,
             precision: false,
             rendered_revision: 0,
+            overlay_projected: None,
             frame_cpu_ms: VecDeque::with_capacity(FRAME_HISTORY),
+            changed_frame_cpu_ms: VecDeque::with_capacity(FRAME_HISTORY),
+            frame_changed_scene: false,
             frames_total: 0,
             draw_calls_per_view: 0,
             in_xr: false,
@@ -182,15 +192,62 @@ impl App {
 
     /// Rebuilds the depth map and the overlays if the pose or anchors changed.
     pub fn sync_scene(&mut self) {
+        self.sync_overlay();
         if self.rendered_revision == self.calibration.revision {
             return;
         }
+        self.frame_changed_scene = true;
         let pose = self.calibration.pose();
         self.renderer.set_pose(&pose);
         let lines = self.overlay_lines();
         let quad = self.image_quad();
         self.renderer.set_overlays(&lines, &quad);
         self.rendered_revision = self.calibration.revision;
+    }
+
+    /// Re-projects the classic overlay's points when it is shown and the pose changed.
+    fn sync_overlay(&mut self) {
+        let layers = self.calibration.layers;
+        let key = (self.calibration.revision, layers.points_by_intensity);
+        if !layers.overlay || self.overlay_projected == Some(key) {
+            return;
+        }
+        let mesh = &self.calibration.mesh;
+        let points = overlay_points(
+            &mesh.vertices_m,
+            &mesh.vertex_intensities,
+            &self.calibration.camera,
+            &self.calibration.pose(),
+            layers.points_by_intensity,
+        );
+        let value_max = self.renderer.overlay_value_max(layers.points_by_intensity);
+        self.renderer.set_overlay_points(&points, value_max);
+        self.overlay_projected = Some(key);
+    }
+
+    /// Draws the classic overlay in a view: on the frustum's far plane (`clip_from_lidar` given,
+    /// XR) or as a flat panel at the bottom-left of the canvas (desktop).
+    pub fn draw_overlay(&self, clip_from_lidar: Option<glam::DMat4>, viewport_px: [i32; 4]) {
+        if !self.calibration.layers.overlay {
+            return;
+        }
+        let camera = &self.calibration.camera;
+        match clip_from_lidar {
+            Some(clip_from_lidar) => {
+                let corners = far_plane_corners(camera, &self.calibration.pose(), FRUSTUM_DEPTH_M);
+                let clip_from_pixel = clip_from_lidar * frame_from_pixel(camera, &corners);
+                self.renderer
+                    .draw_overlay(clip_from_pixel, viewport_px, false);
+            }
+            None => {
+                let aspect = f64::from(viewport_px[2]) / f64::from(viewport_px[3].max(1));
+                self.renderer.draw_overlay(
+                    hud_clip_from_pixel(camera, aspect, 0.4),
+                    viewport_px,
+                    true,
+                );
+            }
+        }
     }
 
     /// The frustum, the lidar model and the anchors with their sight rays.
@@ -253,12 +310,13 @@ impl App {
         }
     }
 
-    /// Draw calls one view of `draw` costs (the benchmark reports it).
-    pub fn draw_calls(draw: &ViewDraw) -> u32 {
+    /// Draw calls one view costs (the benchmark reports it).
+    pub fn draw_calls(&self, draw: &ViewDraw) -> u32 {
         1 + u32::from(draw.points.is_some())
             + u32::from(draw.wireframe)
             + 2 * u32::from(draw.overlays)
             + u32::from(draw.panel)
+            + 2 * u32::from(self.calibration.layers.overlay)
     }
 
     fn render_desktop(&mut self) {
@@ -279,16 +337,26 @@ impl App {
             false,
         );
         self.renderer.draw(&draw);
-        self.draw_calls_per_view = Self::draw_calls(&draw);
+        self.draw_overlay(None, draw.viewport_px);
+        self.draw_calls_per_view = self.draw_calls(&draw);
         self.record_frame(now_ms() - started);
     }
 
     /// Keeps the CPU time of one frame.
     pub fn record_frame(&mut self, cpu_ms: f64) {
-        if self.frame_cpu_ms.len() == FRAME_HISTORY {
-            self.frame_cpu_ms.pop_front();
+        let changed = std::mem::take(&mut self.frame_changed_scene);
+        for (history, applies) in [
+            (&mut self.frame_cpu_ms, true),
+            (&mut self.changed_frame_cpu_ms, changed),
+        ] {
+            if !applies {
+                continue;
+            }
+            if history.len() == FRAME_HISTORY {
+                history.pop_front();
+            }
+            history.push_back(cpu_ms);
         }
-        self.frame_cpu_ms.push_back(cpu_ms);
         self.frames_total += 1;
     }
 
@@ -672,7 +740,7 @@ fn is_typing_target(event: &KeyboardEvent) -> bool {
 /// The keyboard map (README "Calibrating"): W/S forward/back, A/D left/right, R/F up/down,
 /// I/K pitch, J/L yaw, U/O roll, [ ] step, Ctrl+Z / Ctrl+Y undo/redo, Backspace removes the
 /// newest anchor, P points, N range/intensity, M wireframe, T projected image, C camera model,
-/// X precision.
+/// V the classic overlay, X precision.
 pub fn handle_key(app: &AppRef, key: &str, ctrl: bool) -> bool {
     let nudge = |dof: Dof, sign: f64| {
         let mut this = app.borrow_mut();
@@ -710,6 +778,7 @@ pub fn handle_key(app: &AppRef, key: &str, ctrl: bool) -> bool {
         ("m", false) => toggle(app, |l| l.wireframe = !l.wireframe),
         ("t", false) => toggle(app, |l| l.projected_image = !l.projected_image),
         ("c", false) => toggle(app, |l| l.camera_model = !l.camera_model),
+        ("v", false) => toggle(app, |l| l.overlay = !l.overlay),
         _ => return false,
     }
     true

@@ -14,7 +14,7 @@ use crate::interaction::{Dof, PoseReadout, nudge};
 use crate::stream::EditStream;
 
 /// What is drawn.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
 pub struct Layers {
     /// The camera image projected onto the mesh (off: the mesh in grey).
     pub projected_image: bool,
@@ -26,6 +26,9 @@ pub struct Layers {
     pub wireframe: bool,
     /// The virtual camera's frustum with the image on its far plane, the lidar model, anchors.
     pub camera_model: bool,
+    /// The classic overlay: the camera image as a flat panel with the lidar points projected
+    /// into it through the current pose and the camera model.
+    pub overlay: bool,
 }
 
 impl Default for Layers {
@@ -36,6 +39,7 @@ impl Default for Layers {
             points_by_intensity: false,
             wireframe: false,
             camera_model: true,
+            overlay: false,
         }
     }
 }

@@ -103,6 +103,91 @@ pub fn image_quad(corners: &[DVec3; 4]) -> [QuadVertex; 6] {
     ]
 }
 
+/// At most this many points go into the classic overlay (every k-th vertex beyond).
+pub const MAX_OVERLAY_POINTS: usize = 60_000;
+
+/// The classic overlay's points: each mesh vertex the camera sees at `camera_from_lidar`, as
+/// `[u, v, 0, value]` in distorted image pixels (through the full camera model), `value` its range
+/// from the lidar (metres) or its intensity.
+pub fn overlay_points(
+    vertices_m: &[[f32; 3]],
+    intensities: &[f32],
+    camera: &CameraModel,
+    camera_from_lidar: &RigidTransform,
+    by_intensity: bool,
+) -> Vec<[f32; 4]> {
+    let stride = vertices_m.len().div_ceil(MAX_OVERLAY_POINTS).max(1);
+    let mut points = Vec::with_capacity(vertices_m.len() / stride + 1);
+    for (i, vertex) in vertices_m.iter().enumerate().step_by(stride) {
+        let point = DVec3::new(
+            f64::from(vertex[0]),
+            f64::from(vertex[1]),
+            f64::from(vertex[2]),
+        );
+        let Some(pixel) = camera.project(camera_from_lidar.transform_point(point)) else {
+            continue;
+        };
+        if !camera.contains_pixel(pixel) {
+            continue;
+        }
+        let value = if by_intensity {
+            intensities.get(i).copied().unwrap_or(0.0)
+        } else {
+            point.length() as f32
+        };
+        points.push([pixel.x as f32, pixel.y as f32, 0.0, value]);
+    }
+    points
+}
+
+/// The camera image's quad in its own pixel coordinates (the overlay's space).
+pub fn pixel_quad(camera: &CameraModel) -> [QuadVertex; 6] {
+    let (w, h) = (f64::from(camera.width), f64::from(camera.height));
+    image_quad(&[
+        DVec3::new(-0.5, -0.5, 0.0),
+        DVec3::new(w - 0.5, -0.5, 0.0),
+        DVec3::new(w - 0.5, h - 0.5, 0.0),
+        DVec3::new(-0.5, h - 0.5, 0.0),
+    ])
+}
+
+/// The affine map from image pixels `(u, v, 0)` onto the quad `corners` (top-left first,
+/// clockwise, as [`far_plane_corners`] gives them): the overlay drawn on the frustum's far plane.
+pub fn frame_from_pixel(camera: &CameraModel, corners: &[DVec3; 4]) -> glam::DMat4 {
+    let (w, h) = (f64::from(camera.width), f64::from(camera.height));
+    let along_u = (corners[1] - corners[0]) / w;
+    let along_v = (corners[3] - corners[0]) / h;
+    let origin = corners[0] + 0.5 * along_u + 0.5 * along_v;
+    glam::DMat4::from_cols(
+        along_u.extend(0.0),
+        along_v.extend(0.0),
+        DVec3::ZERO.extend(0.0),
+        origin.extend(1.0),
+    )
+}
+
+/// GL clip space from image pixels for a flat panel at the bottom-left of a canvas of `aspect`
+/// (width / height), `width_fraction` of its width, in front of everything.
+pub fn hud_clip_from_pixel(camera: &CameraModel, aspect: f64, width_fraction: f64) -> glam::DMat4 {
+    let (w, h) = (f64::from(camera.width), f64::from(camera.height));
+    let ndc_width = 2.0 * width_fraction;
+    let ndc_height = (ndc_width * aspect * h / w).min(1.9);
+    let (left, bottom) = (-0.98, -0.98);
+    let top = bottom + ndc_height;
+    // x = left + (u + 0.5) / w · ndc_width, y = top − (v + 0.5) / h · ndc_height, z = −1.
+    glam::DMat4::from_cols(
+        glam::DVec4::new(ndc_width / w, 0.0, 0.0, 0.0),
+        glam::DVec4::new(0.0, -ndc_height / h, 0.0, 0.0),
+        glam::DVec4::ZERO,
+        glam::DVec4::new(
+            left + 0.5 * ndc_width / w,
+            top - 0.5 * ndc_height / h,
+            -1.0,
+            1.0,
+        ),
+    )
+}
+
 /// The lidar as a small cylinder at its origin (z up): two rings and four struts.
 pub fn push_lidar_model(lines: &mut Vec<LineVertex>, color: [f32; 4]) {
     let (radius_m, half_height_m, sides) = (0.08, 0.06, 16);
@@ -182,5 +267,42 @@ mod tests {
         let mut lines = Vec::new();
         push_frustum(&mut lines, &camera, &pose, 2.0, [1.0; 4]);
         assert_eq!(lines.len(), 16, "four edges to the apex, four around");
+    }
+
+    #[test]
+    fn the_overlay_puts_a_point_at_its_projection_on_the_far_plane() {
+        let camera = CameraModel::pinhole(640, 480, 500.0, 500.0, 319.5, 239.5);
+        let pose = RigidTransform::from_rotation_vector(
+            DVec3::new(0.1, -0.2, 0.05),
+            DVec3::new(0.3, -0.1, 0.2),
+        );
+        let point = pose.inverse().transform_point(DVec3::new(1.0, -0.5, 6.0));
+        let points = overlay_points(&[point.as_vec3().to_array()], &[0.7], &camera, &pose, true);
+        assert_eq!(points.len(), 1);
+        let [u, v, _, value] = points[0];
+        assert!((value - 0.7).abs() < 1e-6);
+        let pixel = camera
+            .project(pose.transform_point(point))
+            .expect("in front");
+        assert!((f64::from(u) - pixel.x).abs() < 1e-3 && (f64::from(v) - pixel.y).abs() < 1e-3);
+        // On the far plane, the overlay's point lies on the ray through the lidar point.
+        let corners = far_plane_corners(&camera, &pose, 2.0);
+        let on_plane =
+            frame_from_pixel(&camera, &corners).transform_point3(DVec3::new(pixel.x, pixel.y, 0.0));
+        let in_camera = pose.transform_point(on_plane);
+        let ray = pose.transform_point(point);
+        assert!((in_camera / in_camera.z - ray / ray.z).length() < 1e-9);
+        // Behind the camera: nothing.
+        let behind = pose.inverse().transform_point(DVec3::new(0.0, 0.0, -3.0));
+        assert!(
+            overlay_points(
+                &[behind.as_vec3().to_array()],
+                &[0.0],
+                &camera,
+                &pose,
+                false
+            )
+            .is_empty()
+        );
     }
 }

@@ -78,6 +78,8 @@ pub struct PanelContent {
     pub step_deg_m: [f64; 2],
     /// The buttons, in order.
     pub buttons: Vec<Action>,
+    /// The layer toggles (the page's checkboxes follow keyboard toggles).
+    pub layers: crate::calibration::Layers,
 }
 
 /// The proposal's summary.
@@ -149,6 +151,7 @@ impl PanelContent {
             precision,
             step_deg_m,
             buttons,
+            layers: calibration.layers,
         }
     }
 

@@ -76,6 +76,11 @@ pub struct Renderer {
     image_quad_buffer: WebGlBuffer,
     panel_quad_vao: WebGlVertexArrayObject,
     panel_quad_buffer: WebGlBuffer,
+    overlay_points_vao: WebGlVertexArrayObject,
+    overlay_points_buffer: WebGlBuffer,
+    num_overlay_points: i32,
+    overlay_value_max: f32,
+    pixel_quad_vao: WebGlVertexArrayObject,
     image_texture: WebGlTexture,
     /// The XR panel's texture, once drawn.
     panel_texture: Option<WebGlTexture>,
@@ -163,6 +168,22 @@ impl Renderer {
         let panel_quad_buffer = buffer_with(&gl, Gl::ARRAY_BUFFER, &[], Gl::DYNAMIC_DRAW)?;
         float_attribute(&gl, 0, 3, quad_stride, 0);
         float_attribute(&gl, 1, 2, quad_stride, 12);
+        // The classic overlay: points as [u, v, 0, value] per instance, the image in pixels.
+        let overlay_points_vao = vao(&gl)?;
+        let overlay_points_buffer = buffer_with(&gl, Gl::ARRAY_BUFFER, &[], Gl::DYNAMIC_DRAW)?;
+        float_attribute(&gl, 0, 3, 16, 0);
+        gl.vertex_attrib_divisor(0, 1);
+        float_attribute(&gl, 1, 1, 16, 12);
+        gl.vertex_attrib_divisor(1, 1);
+        let pixel_quad_vao = vao(&gl)?;
+        buffer_with(
+            &gl,
+            Gl::ARRAY_BUFFER,
+            bytemuck::cast_slice(&crate::geometry::pixel_quad(camera)),
+            Gl::STATIC_DRAW,
+        )?;
+        float_attribute(&gl, 0, 3, quad_stride, 0);
+        float_attribute(&gl, 1, 2, quad_stride, 12);
         gl.bind_vertex_array(None);
 
         let image_texture = rgba_texture(&gl, camera.width, camera.height, image_rgba)?;
@@ -210,6 +231,11 @@ impl Renderer {
             image_quad_buffer,
             panel_quad_vao,
             panel_quad_buffer,
+            overlay_points_vao,
+            overlay_points_buffer,
+            num_overlay_points: 0,
+            overlay_value_max: 1.0,
+            pixel_quad_vao,
             image_texture,
             panel_texture: None,
             depth_target,
@@ -319,6 +345,76 @@ impl Renderer {
         self.panel_texture = Some(texture);
         self.move_panel(quad);
         Ok(())
+    }
+
+    /// Replaces the classic overlay's points (`[u, v, 0, value]`, see
+    /// [`crate::geometry::overlay_points`]); the colour ramp spans `0..value_max`.
+    pub fn set_overlay_points(&mut self, points: &[[f32; 4]], value_max: f32) {
+        let gl = &self.gl;
+        gl.bind_buffer(Gl::ARRAY_BUFFER, Some(&self.overlay_points_buffer));
+        gl.buffer_data_with_u8_array(
+            Gl::ARRAY_BUFFER,
+            bytemuck::cast_slice(points),
+            Gl::DYNAMIC_DRAW,
+        );
+        self.num_overlay_points = points.len() as i32;
+        self.overlay_value_max = value_max.max(1e-3);
+    }
+
+    /// The ramp's top for the overlay's values: the largest range (m) or intensity.
+    pub fn overlay_value_max(&self, by_intensity: bool) -> f32 {
+        if by_intensity {
+            self.intensity_max
+        } else {
+            self.range_max_m
+        }
+    }
+
+    /// Draws the classic overlay (the image and the points projected into it) through
+    /// `clip_from_pixel`; `on_top` disables the depth test (a flat panel in front of the view).
+    pub fn draw_overlay(&self, clip_from_pixel: DMat4, viewport_px: [i32; 4], on_top: bool) {
+        let gl = &self.gl;
+        let [x, y, width, height] = viewport_px;
+        gl.viewport(x, y, width, height);
+        if on_top {
+            gl.disable(Gl::DEPTH_TEST);
+        } else {
+            gl.enable(Gl::DEPTH_TEST);
+        }
+        gl.enable(Gl::BLEND);
+        gl.blend_func(Gl::SRC_ALPHA, Gl::ONE_MINUS_SRC_ALPHA);
+        self.view_uniform
+            .write(gl, &ViewUniform::new(clip_from_pixel));
+        self.panel.use_program(gl);
+        self.view_uniform.bind(gl);
+        self.panel_uniform
+            .write(gl, &PanelUniform { tint: [1.0; 4] });
+        self.panel.bind_texture(gl, 1, 1, &self.image_texture);
+        gl.bind_vertex_array(Some(&self.pixel_quad_vao));
+        gl.draw_arrays(Gl::TRIANGLES, 0, 6);
+        if self.num_overlay_points > 0 {
+            // The points sit on the image's plane: drawn after it, they must pass LEQUAL.
+            gl.depth_func(Gl::ALWAYS);
+            self.points.use_program(gl);
+            self.view_uniform.bind(gl);
+            self.points_uniform.write(
+                gl,
+                &PointsUniform {
+                    viewport_size_px: [width as f32, height as f32],
+                    point_size_px: 2.0,
+                    color_mode: PointColorMode::Intensity as u32,
+                    ramp_min: 0.0,
+                    ramp_max: self.overlay_value_max,
+                    opacity: 0.9,
+                    _padding: 0.0,
+                },
+            );
+            gl.bind_vertex_array(Some(&self.overlay_points_vao));
+            gl.draw_arrays_instanced(Gl::TRIANGLES, 0, 6, self.num_overlay_points);
+            gl.depth_func(Gl::LEQUAL);
+        }
+        gl.bind_vertex_array(None);
+        gl.enable(Gl::DEPTH_TEST);
     }
 
     /// Moves the XR panel's quad (the world moved) without redrawing its texture.

@@ -39,6 +39,16 @@ pub async fn xr_supported() -> bool {
     crate::xr::is_supported().await
 }
 
+/// Median and 95th percentile of frame times, milliseconds.
+fn quantiles(frame_ms: &std::collections::VecDeque<f64>) -> (Option<f64>, Option<f64>) {
+    let mut sorted: Vec<f64> = frame_ms.iter().copied().collect();
+    sorted.sort_by(f64::total_cmp);
+    let at = |q: f64| {
+        (!sorted.is_empty()).then(|| sorted[((sorted.len() - 1) as f64 * q).round() as usize])
+    };
+    (at(0.5), at(0.95))
+}
+
 fn action_named(name: &str) -> Option<Action> {
     Some(match name {
         "undo" => Action::Undo,
@@ -74,7 +84,7 @@ impl Client {
     }
 
     /// Sets a layer toggle: `projected_image`, `points`, `points_by_intensity`, `wireframe`,
-    /// `camera_model`.
+    /// `camera_model`, `overlay`.
     pub fn set_layer(&self, name: &str, on: bool) -> Result<(), JsValue> {
         let mut app = self.app.borrow_mut();
         let layers = &mut app.calibration.layers;
@@ -84,6 +94,7 @@ impl Client {
             "points_by_intensity" => layers.points_by_intensity = on,
             "wireframe" => layers.wireframe = on,
             "camera_model" => layers.camera_model = on,
+            "overlay" => layers.overlay = on,
             _ => return Err(JsValue::from_str(&format!("no layer named {name}"))),
         }
         Ok(())
@@ -128,16 +139,8 @@ impl Client {
         let app = self.app.borrow();
         let calibration = &app.calibration;
         let solution = calibration.solution();
-        let mut frame_ms: Vec<f64> = app.frame_cpu_ms.iter().copied().collect();
-        frame_ms.sort_by(f64::total_cmp);
-        let quantile = |q: f64| {
-            if frame_ms.is_empty() {
-                None
-            } else {
-                let index = ((frame_ms.len() - 1) as f64 * q).round() as usize;
-                Some(frame_ms[index])
-            }
-        };
+        let (all_median, all_p95) = quantiles(&app.frame_cpu_ms);
+        let (changed_median, changed_p95) = quantiles(&app.changed_frame_cpu_ms);
         let xr = crate::xr::XR_STATE.with(|state| {
             state.borrow().as_ref().map(|state| {
                 let state = state.borrow();
@@ -173,10 +176,13 @@ impl Client {
                 "triangles": calibration.mesh.triangles.len(),
             },
             "frames": {
-                "count": frame_ms.len(),
+                "count": app.frame_cpu_ms.len(),
                 "total": app.frames_total,
-                "cpu_ms_median": quantile(0.5),
-                "cpu_ms_p95": quantile(0.95),
+                "cpu_ms_median": all_median,
+                "cpu_ms_p95": all_p95,
+                "changed_count": app.changed_frame_cpu_ms.len(),
+                "changed_cpu_ms_median": changed_median,
+                "changed_cpu_ms_p95": changed_p95,
                 "draw_calls_per_view": app.draw_calls_per_view,
             },
             "xr": xr,

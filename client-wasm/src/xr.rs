@@ -587,7 +587,8 @@ fn on_frame(app: &AppRef, state: &Rc<RefCell<XrState>>, time_ms: f64, frame: &Xr
             true,
         );
         this.renderer.draw(&draw);
-        this.draw_calls_per_view = App::draw_calls(&draw);
+        this.draw_overlay(Some(clip_from_lidar), draw.viewport_px);
+        this.draw_calls_per_view = this.draw_calls(&draw);
         num_views += 1;
     }
     xr.views_last_frame = num_views;

@@ -307,11 +307,21 @@ async fn check_delivered(demo: &Demo, final_pose: &Value) {
     );
 }
 
-fn print_frame_cost(mode: &str, report: &Value) {
-    let cost = &report["frame_cost"];
+/// The benchmark's numbers (README "Performance"): wasm CPU time per frame, all frames and
+/// those in which the pose changed, on the demo's VLS-128 mesh.
+fn print_frame_cost(mode: &str, cost: &Value) {
     eprintln!(
-        "frame cost ({mode}): wasm CPU median {} ms, p95 {} ms over {} frames, {} draw calls per view",
-        cost["cpu_ms_median"], cost["cpu_ms_p95"], cost["count"], cost["draw_calls_per_view"]
+        "frame cost ({mode}): wasm CPU per frame median {} ms, p95 {} ms over {} frames \
+         ({:.1} fps on SwiftShader); frames with a pose change: median {} ms, p95 {} ms over {}; \
+         {} draw calls per view",
+        cost["cpu_ms_median"],
+        cost["cpu_ms_p95"],
+        cost["count"],
+        cost["frames_per_second"].as_f64().unwrap_or(f64::NAN),
+        cost["changed_cpu_ms_median"],
+        cost["changed_cpu_ms_p95"],
+        cost["changed_count"],
+        cost["draw_calls_per_view"]
     );
 }
 
@@ -322,7 +332,16 @@ async fn desktop_calibration_in_chromium() {
     let demo = start_demo("desktop").await;
     let (camera, mesh) = demo_assets(&demo).await;
     let report = tokio::task::block_in_place(|| run_browser("desktop", &demo));
-    print_frame_cost("desktop", &report);
+    print_frame_cost("desktop", &report["frame_cost"]);
+    print_frame_cost("desktop, while dragging", &report["frame_cost_moving"]);
+    assert_eq!(
+        report["overlay_draw_calls"], 2,
+        "V adds the overlay's image and points"
+    );
+    assert_eq!(
+        report["overlay_checkbox"], true,
+        "the page's checkbox follows the key"
+    );
 
     let initial = pose_of(&report["initial"]);
     let after_keys = pose_of(&report["after_keys"]);
@@ -357,7 +376,7 @@ async fn xr_calibration_in_chromium_with_iwer() {
     let demo = start_demo("xr").await;
     let (camera, mesh) = demo_assets(&demo).await;
     let report = tokio::task::block_in_place(|| run_browser("xr", &demo));
-    print_frame_cost("xr", &report);
+    print_frame_cost("xr", &report["frame_cost"]);
     assert_eq!(report["views_per_frame"], 2, "both eyes");
 
     // The hand moved 10 cm along floor +x; the camera's centre must move the same in the

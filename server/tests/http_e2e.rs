@@ -121,10 +121,18 @@ async fn full_flow(db: &TestDb) -> anyhow::Result<()> {
     }
     session.send(json!({"seq": 6, "edit": {"add_anchor": {"id": "a1", "point_in_lidar": [5.0, 1.0, 0.5], "pixel": [240.0, 150.0]}}})).await;
     assert_eq!(session.next().await, json!({"ack": 6}));
+    // Undo and redo are followed by the state: a client that reloaded has no history of its own.
     session.send(json!({"seq": 7, "edit": {"undo": {}}})).await;
     assert_eq!(session.next().await, json!({"ack": 7}));
+    let undone = session.next().await;
+    assert_eq!(undone["state"]["last_seq"], 7);
+    assert_eq!(undone["state"]["anchors"].as_array().unwrap().len(), 0);
+    assert_eq!(undone["state"]["can_redo"], true);
     session.send(json!({"seq": 8, "edit": {"redo": {}}})).await;
     assert_eq!(session.next().await, json!({"ack": 8}));
+    let redone = session.next().await;
+    assert_eq!(redone["state"]["anchors"].as_array().unwrap().len(), 1);
+    assert_eq!(redone["state"]["can_redo"], false);
     session.close().await;
 
     // Reconnecting resumes where it was.

@@ -170,6 +170,21 @@ async function desktop() {
   await page.screenshot({ path: join(out, 'desktop-anchor.png') });
   report.frame_cost = await frameCost(page);
 
+  // The frame cost while the pose changes every frame (a slow right-drag), then the classic
+  // overlay (V): the image as a flat panel with the points projected into it.
+  await page.mouse.move(500, 500);
+  await page.mouse.down({ button: 'right' });
+  for (let i = 1; i <= 60; i++) { await page.mouse.move(500 + i, 500); await sleep(20); }
+  await page.mouse.up({ button: 'right' });
+  report.frame_cost_moving = (await saved(page)).frames;
+  const drawCallsBefore = (await state(page)).frames.draw_calls_per_view;
+  await page.keyboard.press('v');
+  await frameCost(page, 5);
+  report.overlay_draw_calls = (await state(page)).frames.draw_calls_per_view - drawCallsBefore;
+  report.overlay_checkbox = await page.isChecked('[data-layer=overlay]');
+  await page.screenshot({ path: join(out, 'desktop-overlay.png') });
+  await page.keyboard.press('v');
+
   // Submit with the panel's button.
   const final = await saved(page);
   report.final = final.camera_from_lidar;
