@@ -209,6 +209,20 @@ impl Calibration {
         Ok(id)
     }
 
+    /// Moves anchor `id` to another surface point; its pixel stays, so the image at that pixel
+    /// now lies on the new point and the pose follows through the solver.
+    pub fn move_anchor(&mut self, id: &str, point_in_lidar: DVec3) {
+        let Some(anchor) = self.model.anchors().iter().find(|a| a.id == id).cloned() else {
+            return;
+        };
+        self.edit(Edit::MoveAnchor(Anchor {
+            point_in_lidar: point_in_lidar.to_array(),
+            ..anchor
+        }));
+        let pose = self.pose();
+        self.ask_pose(&pose);
+    }
+
     /// Removes the most recently placed anchor.
     pub fn remove_last_anchor(&mut self) {
         if let Some(anchor) = self.model.anchors().last() {
@@ -320,6 +334,26 @@ mod tests {
             );
         }
         assert_eq!(calibration.solution().dof_left, 4);
+    }
+
+    #[test]
+    fn moving_an_anchor_moves_the_camera_so_its_pixel_lands_on_the_new_point() {
+        let mut calibration = scene();
+        let id = calibration
+            .add_anchor(DVec3::new(10.0, 1.0, 0.5))
+            .expect("in view");
+        let pixel = glam::DVec2::from_array(calibration.anchors()[0].pixel);
+        let moved_to = DVec3::new(10.0, 1.3, 0.6);
+        calibration.move_anchor(&id, moved_to);
+        assert_eq!(calibration.anchors()[0].point_in_lidar, moved_to.to_array());
+        let projected = calibration
+            .camera
+            .project(calibration.pose().transform_point(moved_to))
+            .expect("in front");
+        assert!(
+            (projected - pixel).length() < 1e-6,
+            "{projected} vs {pixel}"
+        );
     }
 
     #[test]

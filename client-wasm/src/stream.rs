@@ -32,13 +32,23 @@ impl StreamStatus {
     }
 }
 
+/// What makes two pending edits the same for coalescing: the pose, or one anchor's moves.
+fn coalescing_key(edit: &Edit) -> Option<String> {
+    match edit {
+        Edit::SetPose { .. } => Some(String::new()),
+        Edit::MoveAnchor(anchor) => Some(anchor.id.clone()),
+        _ => None,
+    }
+}
+
 /// The numbering, queue and resend state of one session's edits.
 #[derive(Debug, Default)]
 pub struct EditStream {
     /// Edits numbered but not acknowledged, in `seq` order.
     unacked: VecDeque<ClientFrame>,
-    /// The newest pose not numbered yet (coalescing: a newer one replaces it).
-    pending_pose: Option<Edit>,
+    /// Edits not numbered yet that a newer one of the same kind replaces (coalescing): the
+    /// pose, and moves of one anchor (by id), in the order they first came.
+    pending: Vec<Edit>,
     /// The highest `seq` the server holds durably.
     acked: u64,
     /// The highest `seq` written on the current connection.
@@ -55,17 +65,29 @@ impl EditStream {
         Self::default()
     }
 
-    /// Queues an edit. Pose edits are coalesced: only the newest pose between two sends goes
-    /// out. Any other edit first numbers a pending pose, so the order is kept.
+    /// Queues an edit. Pose edits, and moves of the same anchor, are coalesced: only the newest
+    /// between two sends goes out. Any other edit first numbers what is pending, so the order is
+    /// kept.
     pub fn push(&mut self, edit: Edit) {
-        if matches!(edit, Edit::SetPose { .. }) {
-            self.pending_pose = Some(edit);
+        if let Some(key) = coalescing_key(&edit) {
+            match self
+                .pending
+                .iter_mut()
+                .find(|p| coalescing_key(p).as_ref() == Some(&key))
+            {
+                Some(slot) => *slot = edit,
+                None => self.pending.push(edit),
+            }
             return;
         }
-        if let Some(pose) = self.pending_pose.take() {
-            self.number(pose);
-        }
+        self.number_pending();
         self.number(edit);
+    }
+
+    fn number_pending(&mut self) {
+        for edit in std::mem::take(&mut self.pending) {
+            self.number(edit);
+        }
     }
 
     fn next_seq(&self) -> u64 {
@@ -84,11 +106,8 @@ impl EditStream {
         let pose_is_due = self
             .last_pose_ms
             .is_none_or(|last| now_ms - last >= pose_interval_ms);
-        if pose_is_due
-            && self.connected
-            && let Some(pose) = self.pending_pose.take()
-        {
-            self.number(pose);
+        if pose_is_due && self.connected && !self.pending.is_empty() {
+            self.number_pending();
             self.last_pose_ms = Some(now_ms);
         }
         if !self.connected {
@@ -129,7 +148,7 @@ impl EditStream {
         }
         self.sent_up_to = snapshot.last_seq;
         let mut later: Vec<Edit> = self.unacked.iter().map(|f| f.edit.clone()).collect();
-        later.extend(self.pending_pose.clone());
+        later.extend(self.pending.iter().cloned());
         later
     }
 
@@ -150,7 +169,7 @@ impl EditStream {
     pub fn status(&self) -> StreamStatus {
         if !self.connected {
             StreamStatus::Offline
-        } else if self.unacked.is_empty() && self.pending_pose.is_none() {
+        } else if self.unacked.is_empty() && self.pending.is_empty() {
             StreamStatus::Saved
         } else {
             StreamStatus::Saving
@@ -159,7 +178,7 @@ impl EditStream {
 
     /// Edits not durable yet (numbered or pending).
     pub fn unacknowledged(&self) -> usize {
-        self.unacked.len() + usize::from(self.pending_pose.is_some())
+        self.unacked.len() + self.pending.len()
     }
 
     /// The highest acknowledged `seq`.
@@ -282,6 +301,39 @@ mod tests {
         let replay = stream.on_state(&snapshot(10));
         assert_eq!(replay, [Edit::Redo {}]);
         assert_eq!(seqs(&stream.frames_to_send(1.0)), [11]);
+    }
+
+    #[test]
+    fn anchor_moves_coalesce_per_anchor_and_keep_their_order_with_the_pose() {
+        let moved = |id: &str, x: f64| {
+            Edit::MoveAnchor(xrcal_shared::protocol::Anchor {
+                id: id.to_owned(),
+                point_in_lidar: [x, 0.0, 0.0],
+                pixel: [10.0, 20.0],
+            })
+        };
+        let mut stream = EditStream::new();
+        stream.on_state(&snapshot(0));
+        stream.frames_to_send(0.0);
+        for i in 0..10 {
+            stream.push(moved("a", f64::from(i)));
+            stream.push(pose(f64::from(i)));
+            stream.push(moved("b", f64::from(i)));
+        }
+        assert_eq!(
+            stream.unacknowledged(),
+            3,
+            "one move per anchor and one pose"
+        );
+        let frames: Vec<ClientFrame> = stream
+            .frames_to_send(100.0)
+            .iter()
+            .filter_map(|f| serde_json::from_str(f).ok())
+            .collect();
+        assert_eq!(
+            frames.iter().map(|f| f.edit.clone()).collect::<Vec<_>>(),
+            [moved("a", 9.0), pose(9.0), moved("b", 9.0)]
+        );
     }
 
     #[test]

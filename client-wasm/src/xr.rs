@@ -58,6 +58,8 @@ pub struct XrState {
     pub world: WorldPlacement,
     /// The right hand holding the camera (lidar frame).
     pub camera_grab: Option<Grab>,
+    /// The right hand holding an anchor (its id): the anchor follows the ray on the surface.
+    pub anchor_grab: Option<String>,
     last_hand_in_lidar: Option<RigidTransform>,
     /// The left hand holding the world: its start pose (floor) and the world then.
     world_grab: Option<(RigidTransform, WorldPlacement)>,
@@ -153,6 +155,7 @@ pub async fn enter(app: &AppRef) -> Result<(), JsValue> {
         layer,
         world: WorldPlacement::default(),
         camera_grab: None,
+        anchor_grab: None,
         last_hand_in_lidar: None,
         world_grab: None,
         buttons_down: [false; 8],
@@ -240,6 +243,15 @@ fn install_events(app: &AppRef, state: &Rc<RefCell<XrState>>) {
             };
             let floor_from_hand = rigid_from_xr(&pose.transform());
             if source.handedness() == XrHandedness::Right {
+                // Squeezing while pointing at an anchor grabs the anchor, else the camera.
+                let ray = frame
+                    .get_pose(&source.target_ray_space(), &xr.space)
+                    .map(|p| rigid_from_xr(&p.transform()));
+                let pointed = ray.and_then(|ray| pointed_anchor(&app.borrow(), &xr.world, &ray));
+                if let Some(id) = pointed {
+                    xr.anchor_grab = Some(id);
+                    return;
+                }
                 let lidar_from_hand = xr.world.lidar_from_floor_pose(&floor_from_hand);
                 let lidar_from_camera = app.borrow().calibration.pose().inverse();
                 xr.camera_grab = Some(Grab::new(lidar_from_hand, lidar_from_camera));
@@ -258,6 +270,7 @@ fn install_events(app: &AppRef, state: &Rc<RefCell<XrState>>) {
             let mut xr = state.borrow_mut();
             if event.input_source().handedness() == XrHandedness::Right {
                 xr.camera_grab = None;
+                xr.anchor_grab = None;
                 xr.last_hand_in_lidar = None;
             } else {
                 xr.world_grab = None;
@@ -276,6 +289,31 @@ fn install_events(app: &AppRef, state: &Rc<RefCell<XrState>>) {
     };
     session.set_onend(Some(on_end.as_ref().unchecked_ref()));
     on_end.forget();
+}
+
+/// Anchors within this angle of the controller's ray are pointed at, radians (about 2°).
+const ANCHOR_POINTING_RAD: f64 = 0.035;
+
+/// The anchor the floor-space ray points at (the nearest in angle within
+/// [`ANCHOR_POINTING_RAD`]).
+fn pointed_anchor(
+    app: &App,
+    world: &WorldPlacement,
+    floor_from_ray: &RigidTransform,
+) -> Option<String> {
+    let origin = floor_from_ray.translation_m;
+    let direction = floor_from_ray.rotation * DVec3::NEG_Z;
+    let floor_from_lidar = world.floor_from_lidar();
+    app.calibration
+        .anchors()
+        .iter()
+        .filter_map(|anchor| {
+            let point = floor_from_lidar.transform_point3(DVec3::from_array(anchor.point_in_lidar));
+            let angle = direction.angle_between(point - origin);
+            (angle < ANCHOR_POINTING_RAD).then(|| (angle, anchor.id.clone()))
+        })
+        .min_by(|a, b| a.0.total_cmp(&b.0))
+        .map(|(_, id)| id)
 }
 
 /// The right trigger: a panel button if the ray hits one, else an anchor on the surface.
@@ -513,6 +551,27 @@ fn on_frame(app: &AppRef, state: &Rc<RefCell<XrState>>, time_ms: f64, frame: &Xr
             }
             if stick_y != 0.0 {
                 xr.world.scale_about((-stick_y * dt_s).exp(), head_m);
+            }
+        }
+    }
+    if let (Some(id), Some((origin, direction))) = (xr.anchor_grab.clone(), xr.right_ray) {
+        let lidar_from_floor = xr.world.floor_from_lidar().inverse();
+        let ray = Ray {
+            origin_m: lidar_from_floor.transform_point3(origin),
+            direction: lidar_from_floor
+                .transform_vector3(direction)
+                .normalize_or(DVec3::X),
+        };
+        let mut this = app.borrow_mut();
+        if let Some((_, point)) = ray.hit(&this.calibration.mesh) {
+            let is_moved = this
+                .calibration
+                .anchors()
+                .iter()
+                .find(|a| a.id == id)
+                .is_some_and(|a| (DVec3::from_array(a.point_in_lidar) - point).length() > 1e-3);
+            if is_moved {
+                this.calibration.move_anchor(&id, point);
             }
         }
     }

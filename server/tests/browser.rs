@@ -212,7 +212,7 @@ fn point_triangle_distance(p: DVec3, a: DVec3, b: DVec3, c: DVec3) -> f64 {
 
 /// Checks the log: contiguous from 1, the anchor on the mesh, every pose after it keeping the
 /// anchor's pixel within 0.5 px, and the last pose the client's final one. Returns the number
-/// of pose edits after the anchor.
+/// of moves of the anchor.
 fn check_log(
     log: &[(i64, Edit)],
     camera: &CameraModel,
@@ -242,7 +242,9 @@ fn check_log(
         "the anchor is {off_mesh_m} m from the mesh"
     );
     let pixel = DVec2::from_array(anchor.pixel);
+    let mut point = point;
     let mut poses_after = 0;
+    let mut moves = 0;
     let mut worst_px: f64 = 0.0;
     for (_, edit) in &log[anchor_index + 1..] {
         match edit {
@@ -252,12 +254,20 @@ fn check_log(
                 worst_px = worst_px.max((projected - pixel).length());
                 poses_after += 1;
             }
+            Edit::MoveAnchor(moved) if moved.id == anchor.id => {
+                // The pin slides on the surface; its pixel stays.
+                assert_eq!(moved.pixel, anchor.pixel, "a move keeps the anchor's pixel");
+                point = DVec3::from_array(moved.point_in_lidar);
+                let off_m = distance_to_mesh(mesh, point);
+                assert!(off_m < 1e-3, "the moved anchor is {off_m} m from the mesh");
+                moves += 1;
+            }
             Edit::RemoveAnchor { .. } => break,
             _ => {}
         }
     }
     eprintln!(
-        "edit log: {} edits, anchor {} m from the mesh, {poses_after} poses after it, worst anchor error {worst_px:.2e} px",
+        "edit log: {} edits, anchor {} m from the mesh, {moves} moves of it, {poses_after} poses after it, worst anchor error {worst_px:.2e} px",
         log.len(),
         off_mesh_m
     );
@@ -284,7 +294,7 @@ fn check_log(
         is_a_logged_pose,
         "the client's final pose is not in the log (last logged differs by {rotation_rad} rad, {translation_m} m)"
     );
-    poses_after
+    moves
 }
 
 async fn check_delivered(demo: &Demo, final_pose: &Value) {
@@ -404,7 +414,15 @@ async fn xr_calibration_in_chromium_with_iwer() {
     assert_eq!(report["precision_on"], true);
 
     let log = edit_log(&demo).await;
-    check_log(&log, &camera, &mesh, &pose_of(&report["final"]));
+    let moves = check_log(&log, &camera, &mesh, &pose_of(&report["final"]));
+    assert!(
+        moves >= 1,
+        "squeezing while pointing at the anchor moved it"
+    );
+    assert_ne!(
+        report["anchor"]["point_in_lidar"],
+        report["anchor_after_move"]["point_in_lidar"]
+    );
     assert!(report["connections"].as_u64().unwrap() >= 2);
     check_delivered(&demo, &report["final"]).await;
 }

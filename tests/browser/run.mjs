@@ -267,6 +267,26 @@ async function xr() {
   const withAnchor = await saved(page);
   report.anchor = withAnchor.anchors[0];
 
+  // Point at the anchor, squeeze, and sweep the ray a little: the anchor slides on the surface
+  // (its pixel stays, the camera follows).
+  const m = withAnchor.xr.floor_from_lidar;
+  const p = withAnchor.anchors[0].point_in_lidar;
+  const anchorFloor = [0, 1, 2].map((r) => m[r] * p[0] + m[4 + r] * p[1] + m[8 + r] * p[2] + m[12 + r]);
+  const aimAt = (target) => {
+    const d = [0, 1, 2].map((i) => target[i] - grip[i]);
+    const n = Math.hypot(...d);
+    return aim(d.map((v) => v / n));
+  };
+  await setRight(grip, aimAt(anchorFloor)); await frames(2);
+  await button('squeeze', 1); await frames(2);
+  for (let i = 1; i <= 5; i++) {
+    await setRight(grip, aimAt([anchorFloor[0] + 0.06 * i, anchorFloor[1], anchorFloor[2]]));
+    await frames(1);
+  }
+  await button('squeeze', 0); await frames(2);
+  const anchorMoved = await saved(page);
+  report.anchor_after_move = anchorMoved.anchors[0];
+
   // Keep moving the hand (and turning it) while the anchor holds; cut the WebSocket mid-drag.
   await setRight(grip); await frames(2);
   await button('squeeze', 1); await frames(3);
