@@ -869,7 +869,7 @@ impl Context<'_> {
         }
         // Each block weighs at most 1: a dense structure (a guard rail, a hedge) does not outvote
         // the rest of the image.
-        let mut per_block: std::collections::HashMap<u32, f64> = std::collections::HashMap::new();
+        let mut per_block: std::collections::BTreeMap<u32, f64> = std::collections::BTreeMap::new();
         for s in &samples {
             *per_block.entry(s.block).or_default() += s.weight;
         }
@@ -884,12 +884,15 @@ impl Context<'_> {
 
     /// Total weight over the number of independent blocks (each block counts at most once).
     fn inflation(&self, samples: &[EdgeSample]) -> f64 {
-        let mut per_block: std::collections::HashMap<u32, f64> = std::collections::HashMap::new();
+        let mut per_block: std::collections::BTreeMap<u32, f64> = std::collections::BTreeMap::new();
         let mut total = 0.0;
         for s in samples {
             *per_block.entry(s.block).or_default() += s.weight;
             total += s.weight;
         }
+        // Ordered (`BTreeMap`), so that this sum adds in the same order in every run: with a
+        // `HashMap`'s per-process random order its last bits changed, and the rugged cost turned
+        // that into results differing by tenths of a degree from run to run.
         let effective: f64 = per_block.values().map(|w| w.min(1.0)).sum();
         if effective > 0.0 {
             (total / effective).max(1.0)
