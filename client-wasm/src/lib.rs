@@ -14,6 +14,7 @@ pub mod interaction;
 pub mod panel;
 pub mod shaders;
 pub mod stream;
+pub mod text;
 
 #[cfg(target_arch = "wasm32")]
 pub mod app;

@@ -84,6 +84,10 @@ pub struct Renderer {
     image_texture: WebGlTexture,
     /// The XR panel's texture, once drawn.
     panel_texture: Option<WebGlTexture>,
+    text_vao: WebGlVertexArrayObject,
+    text_buffer: WebGlBuffer,
+    num_text_vertices: i32,
+    atlas_texture: Option<WebGlTexture>,
     depth_target: DepthTarget,
     depth_window: NormalizedWindow,
     camera: CameraModel,
@@ -168,6 +172,10 @@ impl Renderer {
         let panel_quad_buffer = buffer_with(&gl, Gl::ARRAY_BUFFER, &[], Gl::DYNAMIC_DRAW)?;
         float_attribute(&gl, 0, 3, quad_stride, 0);
         float_attribute(&gl, 1, 2, quad_stride, 12);
+        let text_vao = vao(&gl)?;
+        let text_buffer = buffer_with(&gl, Gl::ARRAY_BUFFER, &[], Gl::DYNAMIC_DRAW)?;
+        float_attribute(&gl, 0, 3, quad_stride, 0);
+        float_attribute(&gl, 1, 2, quad_stride, 12);
         // The classic overlay: points as [u, v, 0, value] per instance, the image in pixels.
         let overlay_points_vao = vao(&gl)?;
         let overlay_points_buffer = buffer_with(&gl, Gl::ARRAY_BUFFER, &[], Gl::DYNAMIC_DRAW)?;
@@ -238,6 +246,10 @@ impl Renderer {
             pixel_quad_vao,
             image_texture,
             panel_texture: None,
+            text_vao,
+            text_buffer,
+            num_text_vertices: 0,
+            atlas_texture: None,
             depth_target,
             depth_window,
             camera: *camera,
@@ -417,6 +429,34 @@ impl Renderer {
         gl.enable(Gl::DEPTH_TEST);
     }
 
+    /// The glyph atlas of the panel's text (drawn once, see [`crate::text`]).
+    pub fn set_atlas(&mut self, canvas: &web_sys::HtmlCanvasElement) -> Result<(), JsValue> {
+        let gl = &self.gl;
+        let texture = new_texture(gl, Gl::LINEAR)?;
+        gl.tex_image_2d_with_u32_and_u32_and_html_canvas_element(
+            Gl::TEXTURE_2D,
+            0,
+            Gl::RGBA8 as i32,
+            Gl::RGBA,
+            Gl::UNSIGNED_BYTE,
+            canvas,
+        )?;
+        self.atlas_texture = Some(texture);
+        Ok(())
+    }
+
+    /// Replaces the panel's text quads (lidar frame, atlas coordinates).
+    pub fn set_text(&mut self, quads: &[QuadVertex]) {
+        let gl = &self.gl;
+        gl.bind_buffer(Gl::ARRAY_BUFFER, Some(&self.text_buffer));
+        gl.buffer_data_with_u8_array(
+            Gl::ARRAY_BUFFER,
+            bytemuck::cast_slice(quads),
+            Gl::DYNAMIC_DRAW,
+        );
+        self.num_text_vertices = quads.len() as i32;
+    }
+
     /// Moves the XR panel's quad (the world moved) without redrawing its texture.
     pub fn move_panel(&self, quad: &[QuadVertex; 6]) {
         let gl = &self.gl;
@@ -524,6 +564,11 @@ impl Renderer {
             self.panel.bind_texture(gl, 1, 1, panel_texture);
             gl.bind_vertex_array(Some(&self.panel_quad_vao));
             gl.draw_arrays(Gl::TRIANGLES, 0, 6);
+            if let (Some(atlas), true) = (&self.atlas_texture, self.num_text_vertices > 0) {
+                self.panel.bind_texture(gl, 1, 1, atlas);
+                gl.bind_vertex_array(Some(&self.text_vao));
+                gl.draw_arrays(Gl::TRIANGLES, 0, self.num_text_vertices);
+            }
         }
         gl.bind_vertex_array(None);
     }

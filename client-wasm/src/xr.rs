@@ -25,6 +25,7 @@ use crate::app::{App, AppRef, PRECISION_SCALE};
 use crate::geometry::{QuadVertex, image_quad, push_segment};
 use crate::interaction::{Dof, Grab, Ray, WorldPlacement, nudge};
 use crate::panel::Action;
+use crate::text;
 
 /// The panel's texture size, pixels.
 const PANEL_PX: [u32; 2] = [640, 448];
@@ -32,8 +33,6 @@ const PANEL_PX: [u32; 2] = [640, 448];
 const PANEL_CENTRE_M: [f64; 3] = [-0.55, 1.2, -0.75];
 /// The panel's size, metres.
 const PANEL_SIZE_M: [f64; 2] = [0.5, 0.35];
-/// The panel's texture is redrawn at most this often, milliseconds.
-const PANEL_REDRAW_MS: f64 = 100.0;
 /// Thumbstick deflections below this are ignored.
 const STICK_DEAD_ZONE: f64 = 0.15;
 
@@ -65,10 +64,11 @@ pub struct XrState {
     world_grab: Option<(RigidTransform, WorldPlacement)>,
     buttons_down: [bool; 8],
     panel_buttons: Vec<ButtonRect>,
-    panel_text: String,
+    /// What the panel's text quads show: the text and the world placement they were laid on.
+    panel_text: Option<(String, WorldPlacement)>,
+    panel_buttons_key: String,
     panel_canvas: HtmlCanvasElement,
     panel_context: CanvasRenderingContext2d,
-    panel_drawn_ms: Option<f64>,
     last_time_ms: Option<f64>,
     /// Right controller's ray, floor space, for drawing.
     right_ray: Option<(DVec3, DVec3)>,
@@ -149,6 +149,7 @@ pub async fn enter(app: &AppRef) -> Result<(), JsValue> {
             .await?
             .unchecked_into();
     let (panel_canvas, panel_context) = panel_canvas()?;
+    app.borrow_mut().renderer.set_atlas(&glyph_atlas()?)?;
     let state = Rc::new(RefCell::new(XrState {
         session: session.clone(),
         space,
@@ -160,10 +161,10 @@ pub async fn enter(app: &AppRef) -> Result<(), JsValue> {
         world_grab: None,
         buttons_down: [false; 8],
         panel_buttons: Vec::new(),
-        panel_text: String::new(),
+        panel_text: None,
+        panel_buttons_key: String::new(),
         panel_canvas,
         panel_context,
-        panel_drawn_ms: None,
         last_time_ms: None,
         right_ray: None,
         views_last_frame: 0,
@@ -372,21 +373,59 @@ fn panel_axes() -> (DVec3, DVec3, DVec3) {
 }
 
 fn panel_quad(world: &WorldPlacement) -> [QuadVertex; 6] {
-    let centre = DVec3::from_array(PANEL_CENTRE_M);
-    let (right, up, _) = panel_axes();
+    let lidar_from_floor = world.floor_from_lidar().inverse();
+    image_quad(&panel_corners_floor(0.0).map(|corner| lidar_from_floor.transform_point3(corner)))
+}
+
+/// Draws the panel's text and buttons; returns the RGBA rows and the button rectangles.
+/// Panel text: where the first line starts and each character's size, panel coordinates (a
+/// 640 × 448 px panel with 14 × 26 px characters).
+const TEXT_ORIGIN: [f64; 2] = [16.0 / 640.0, 10.0 / 448.0];
+const TEXT_CHAR_SIZE: [f64; 2] = [14.0 / 640.0, 26.0 / 448.0];
+/// Text lines and characters per line that fit above the buttons.
+const TEXT_MAX_LINES: usize = 11;
+const TEXT_MAX_CHARS: usize = 43;
+
+/// The glyph atlas: white monospace glyphs on transparent cells.
+fn glyph_atlas() -> Result<HtmlCanvasElement, JsValue> {
+    let document = web_sys::window()
+        .and_then(|w| w.document())
+        .ok_or_else(|| JsValue::from_str("no document"))?;
+    let canvas: HtmlCanvasElement = document.create_element("canvas")?.dyn_into()?;
+    let [width, height] = text::atlas_size_px();
+    canvas.set_width(width);
+    canvas.set_height(height);
+    let context: CanvasRenderingContext2d = canvas
+        .get_context("2d")?
+        .ok_or_else(|| JsValue::from_str("no 2d context"))?
+        .dyn_into()?;
+    context.set_fill_style_str("#e8ecf4");
+    context.set_font("32px monospace");
+    context.set_text_baseline("middle");
+    context.set_text_align("center");
+    for ch in text::ATLAS_CHARS.chars() {
+        let (column, row) = text::cell_of(ch);
+        let x = f64::from(column * text::CELL_PX[0]) + f64::from(text::CELL_PX[0]) / 2.0;
+        let y = f64::from(row * text::CELL_PX[1]) + f64::from(text::CELL_PX[1]) / 2.0;
+        context.fill_text(&ch.to_string(), x, y)?;
+    }
+    Ok(canvas)
+}
+
+/// The panel's corners (floor space), top-left first, clockwise, `lift_m` towards the person.
+fn panel_corners_floor(lift_m: f64) -> [DVec3; 4] {
+    let (right, up, normal) = panel_axes();
+    let centre = DVec3::from_array(PANEL_CENTRE_M) + normal * lift_m;
     let half_w = right * PANEL_SIZE_M[0] / 2.0;
     let half_h = up * PANEL_SIZE_M[1] / 2.0;
-    let corners = [
+    [
         centre - half_w + half_h,
         centre + half_w + half_h,
         centre + half_w - half_h,
         centre - half_w - half_h,
-    ];
-    let lidar_from_floor = world.floor_from_lidar().inverse();
-    image_quad(&corners.map(|corner| lidar_from_floor.transform_point3(corner)))
+    ]
 }
 
-/// Draws the panel's text and buttons; returns the RGBA rows and the button rectangles.
 /// The panel's 2D canvas, made once per session.
 fn panel_canvas() -> Result<(HtmlCanvasElement, CanvasRenderingContext2d), JsValue> {
     let document = web_sys::window()
@@ -403,10 +442,10 @@ fn panel_canvas() -> Result<(HtmlCanvasElement, CanvasRenderingContext2d), JsVal
     Ok((canvas, context))
 }
 
-/// Draws the panel's text and buttons into its canvas; returns the button rectangles.
+/// Draws the panel's background and buttons into its canvas (the text is drawn over it from the
+/// glyph atlas); returns the button rectangles.
 fn draw_panel(
     context: &CanvasRenderingContext2d,
-    lines: &[String],
     actions: &[Action],
     precision: bool,
 ) -> Result<Vec<ButtonRect>, JsValue> {
@@ -414,11 +453,6 @@ fn draw_panel(
     context.clear_rect(0.0, 0.0, f64::from(width), f64::from(height));
     context.set_fill_style_str("rgba(20, 24, 32, 0.92)");
     context.fill_rect(0.0, 0.0, f64::from(width), f64::from(height));
-    context.set_fill_style_str("#e8ecf4");
-    context.set_font("22px sans-serif");
-    for (i, line) in lines.iter().take(11).enumerate() {
-        context.fill_text(line, 16.0, 34.0 + 26.0 * i as f64)?;
-    }
     let mut rects = Vec::new();
     let (columns, button_w, button_h) = (4, 148.0, 48.0);
     let top = f64::from(height) - 2.0 * (button_h + 10.0) - 6.0;
@@ -594,27 +628,36 @@ fn on_frame(app: &AppRef, state: &Rc<RefCell<XrState>>, time_ms: f64, frame: &Xr
     }
     let image_quad = this.image_quad();
     this.renderer.set_overlays(&lines, &image_quad);
+    // The panel: its background and buttons when they change, its text (glyph quads, cheap)
+    // when the text or the world moved.
     let panel = this.panel();
-    let text = panel.lines().join("\n");
     let precision = this.precision;
-    // Redrawn at most every PANEL_REDRAW_MS: drawing text and uploading it is the costliest
-    // CPU work of a frame.
-    let panel_is_due = xr
-        .panel_drawn_ms
-        .is_none_or(|last| time_ms - last >= PANEL_REDRAW_MS);
-    let panel_changed = text != xr.panel_text || xr.panel_buttons.len() != panel.buttons.len();
-    if panel_changed && panel_is_due {
-        xr.panel_drawn_ms = Some(time_ms);
-        if let Ok(rects) = draw_panel(&xr.panel_context, &panel.lines(), &panel.buttons, precision)
-        {
-            let quad = panel_quad(&xr.world);
-            let _ = this.renderer.set_panel(&xr.panel_canvas, &quad);
-            xr.panel_buttons = rects;
-            xr.panel_text = text;
-        }
-    } else {
+    let buttons_key = format!("{:?}{precision}", panel.buttons);
+    if buttons_key != xr.panel_buttons_key
+        && let Ok(rects) = draw_panel(&xr.panel_context, &panel.buttons, precision)
+    {
         let quad = panel_quad(&xr.world);
-        this.renderer.move_panel(&quad);
+        let _ = this.renderer.set_panel(&xr.panel_canvas, &quad);
+        xr.panel_buttons = rects;
+        xr.panel_buttons_key = buttons_key;
+    }
+    let lines: Vec<String> = panel
+        .lines()
+        .into_iter()
+        .take(TEXT_MAX_LINES)
+        .map(|line| line.chars().take(TEXT_MAX_CHARS).collect())
+        .collect();
+    let text_key = (lines.join("\n"), xr.world);
+    if xr.panel_text.as_ref() != Some(&text_key) {
+        let lidar_from_floor = xr.world.floor_from_lidar().inverse();
+        let corners =
+            panel_corners_floor(0.002).map(|corner| lidar_from_floor.transform_point3(corner));
+        this.renderer
+            .set_text(&text::layout(&lines, TEXT_ORIGIN, TEXT_CHAR_SIZE, &corners));
+        if xr.panel_text.as_ref().map(|(_, world)| world) != Some(&xr.world) {
+            this.renderer.move_panel(&panel_quad(&xr.world));
+        }
+        xr.panel_text = Some(text_key);
     }
 
     // Both eyes.
