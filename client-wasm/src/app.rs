@@ -35,6 +35,10 @@ pub const NUDGE_STEPS: [(f64, f64); 4] = [(0.01, 0.001), (0.1, 0.01), (0.5, 0.05
 pub const PRECISION_SCALE: f64 = 0.1;
 /// Frames whose CPU time is kept for the benchmark.
 const FRAME_HISTORY: usize = 600;
+/// The first reconnect comes this soon after a lost connection, milliseconds; later tries back
+/// off to at most [`MAX_RECONNECT_DELAY_MS`] (a refused or unreachable server is not hammered).
+const MIN_RECONNECT_DELAY_MS: i32 = 500;
+const MAX_RECONNECT_DELAY_MS: i32 = 10_000;
 /// Depth of the drawn frustum's far plane, metres.
 const FRUSTUM_DEPTH_M: f64 = 1.0;
 /// A press that moves less than this is a click (places an anchor), pixels.
@@ -95,6 +99,9 @@ pub struct App {
     pub in_xr: bool,
     /// Set once a reconnect is scheduled, so only one is.
     reconnect_pending: bool,
+    /// The wait before the next reconnect: doubles per failed try up to
+    /// [`MAX_RECONNECT_DELAY_MS`], back to the minimum once the server sent its state.
+    reconnect_delay_ms: i32,
     /// Connections opened so far.
     pub connections: u32,
 }
@@ -162,6 +169,7 @@ impl App {
             draw_calls_per_view: 0,
             in_xr: false,
             reconnect_pending: false,
+            reconnect_delay_ms: MIN_RECONNECT_DELAY_MS,
             connections: 0,
         }));
         connect(&app)?;
@@ -519,6 +527,9 @@ pub fn connect(app: &AppRef) -> Result<(), JsValue> {
                 return;
             };
             let mut this = app.borrow_mut();
+            if matches!(frame, ServerFrame::State(_)) {
+                this.reconnect_delay_ms = MIN_RECONNECT_DELAY_MS;
+            }
             this.calibration.on_server_frame(frame);
             this.pump();
         })
@@ -541,10 +552,12 @@ pub fn connect(app: &AppRef) -> Result<(), JsValue> {
                 return;
             }
             this.reconnect_pending = true;
+            let delay_ms = this.reconnect_delay_ms;
+            this.reconnect_delay_ms = (delay_ms * 2).min(MAX_RECONNECT_DELAY_MS);
             drop(this);
             let app = app.clone();
             wasm_bindgen_futures::spawn_local(async move {
-                sleep_ms(500).await;
+                sleep_ms(delay_ms).await;
                 app.borrow_mut().reconnect_pending = false;
                 if let Err(error) = connect(&app) {
                     app.borrow_mut().calibration.last_error = error.as_string();
