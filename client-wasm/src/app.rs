@@ -82,6 +82,8 @@ pub struct App {
     /// Hand / mouse motion scaled by [`PRECISION_SCALE`].
     pub precision: bool,
     rendered_revision: u64,
+    /// What [`Self::overlay_lines`] returns.
+    overlay_lines: Vec<LineVertex>,
     /// What the overlay's points were projected for: (revision, by intensity).
     overlay_projected: Option<(u64, bool)>,
     /// CPU milliseconds of recent frames (render and input handling in wasm).
@@ -161,6 +163,7 @@ impl App {
             step_index: 1,
             precision: false,
             rendered_revision: 0,
+            overlay_lines: Vec::new(),
             overlay_projected: None,
             frame_cpu_ms: VecDeque::with_capacity(FRAME_HISTORY),
             changed_frame_cpu_ms: VecDeque::with_capacity(FRAME_HISTORY),
@@ -207,9 +210,10 @@ impl App {
         self.frame_changed_scene = true;
         let pose = self.calibration.pose();
         self.renderer.set_pose(&pose);
-        let lines = self.overlay_lines();
+        self.overlay_lines = self.build_overlay_lines();
+        self.renderer.set_lines(&self.overlay_lines);
         let quad = self.image_quad();
-        self.renderer.set_overlays(&lines, &quad);
+        self.renderer.set_image_quad(&quad);
         self.rendered_revision = self.calibration.revision;
     }
 
@@ -258,8 +262,13 @@ impl App {
         }
     }
 
-    /// The frustum, the lidar model and the anchors with their sight rays.
-    pub fn overlay_lines(&self) -> Vec<LineVertex> {
+    /// The frustum, the lidar model and the anchors with their sight rays, as of the last
+    /// [`Self::sync_scene`] (XR adds the controller's ray to them each frame).
+    pub fn overlay_lines(&self) -> &[LineVertex] {
+        &self.overlay_lines
+    }
+
+    fn build_overlay_lines(&self) -> Vec<LineVertex> {
         let pose = self.calibration.pose();
         let camera = &self.calibration.camera;
         let mut lines: Vec<LineVertex> = Vec::new();
@@ -318,12 +327,13 @@ impl App {
         }
     }
 
-    /// Draw calls one view costs (the benchmark reports it).
+    /// Draw calls one view costs (the benchmark reports it); the XR panel is its quad and its
+    /// text.
     pub fn draw_calls(&self, draw: &ViewDraw) -> u32 {
         1 + u32::from(draw.points.is_some())
             + u32::from(draw.wireframe)
             + 2 * u32::from(draw.overlays)
-            + u32::from(draw.panel)
+            + 2 * u32::from(draw.panel)
             + 2 * u32::from(self.calibration.layers.overlay)
     }
 

@@ -136,11 +136,11 @@ impl UniformBuffer {
 
     /// Uploads `value` and binds the buffer to its point.
     pub fn write<T: bytemuck::Pod>(&self, gl: &Gl, value: &T) {
-        gl.bind_buffer(Gl::UNIFORM_BUFFER, Some(&self.buffer));
-        gl.buffer_data_with_u8_array(
+        write_buffer(
+            gl,
             Gl::UNIFORM_BUFFER,
+            &self.buffer,
             bytemuck::bytes_of(value),
-            Gl::DYNAMIC_DRAW,
         );
         self.bind(gl);
     }
@@ -159,6 +159,35 @@ pub fn buffer_with(gl: &Gl, target: u32, bytes: &[u8], usage: u32) -> Result<Web
     gl.bind_buffer(target, Some(&buffer));
     gl.buffer_data_with_u8_array(target, bytes, usage);
     Ok(buffer)
+}
+
+/// Replaces the contents of a buffer that changes often (`DYNAMIC_DRAW`).
+pub fn write_buffer(gl: &Gl, target: u32, buffer: &WebGlBuffer, bytes: &[u8]) {
+    gl.bind_buffer(target, Some(buffer));
+    gl.buffer_data_with_u8_array(target, bytes, Gl::DYNAMIC_DRAW);
+}
+
+/// Uploads what a 2D canvas shows into `texture` (made, linear and clamped, when `None`), straight
+/// from the canvas, with no copy through wasm.
+pub fn canvas_texture(
+    gl: &Gl,
+    texture: Option<&WebGlTexture>,
+    canvas: &web_sys::HtmlCanvasElement,
+) -> Result<WebGlTexture, JsValue> {
+    let texture = match texture {
+        Some(texture) => texture.clone(),
+        None => new_texture(gl, Gl::LINEAR)?,
+    };
+    gl.bind_texture(Gl::TEXTURE_2D, Some(&texture));
+    gl.tex_image_2d_with_u32_and_u32_and_html_canvas_element(
+        Gl::TEXTURE_2D,
+        0,
+        Gl::RGBA8 as i32,
+        Gl::RGBA,
+        Gl::UNSIGNED_BYTE,
+        canvas,
+    )?;
+    Ok(texture)
 }
 
 /// Float vertex attribute `location` of `components` floats from the bound `ARRAY_BUFFER`.

@@ -16,8 +16,8 @@ use xrcal_shared::render::{
 
 use crate::geometry::{LineVertex, QuadVertex};
 use crate::gl::{
-    DepthTarget, Program, UniformBuffer, buffer_with, float_attribute, gl_error, new_texture,
-    rgba_texture,
+    DepthTarget, Program, UniformBuffer, buffer_with, canvas_texture, float_attribute, gl_error,
+    rgba_texture, write_buffer,
 };
 use crate::shaders;
 
@@ -315,45 +315,34 @@ impl Renderer {
         gl.bind_framebuffer(Gl::FRAMEBUFFER, None);
     }
 
-    /// Replaces the line overlay (frustum, lidar model, anchors) and the image quad.
-    pub fn set_overlays(&mut self, lines: &[LineVertex], image_quad: &[QuadVertex; 6]) {
-        let gl = &self.gl;
-        gl.bind_buffer(Gl::ARRAY_BUFFER, Some(&self.lines_buffer));
-        gl.buffer_data_with_u8_array(
+    /// Replaces the line overlay (frustum, lidar model, anchors, the XR controller's ray).
+    pub fn set_lines(&mut self, lines: &[LineVertex]) {
+        write_buffer(
+            &self.gl,
             Gl::ARRAY_BUFFER,
+            &self.lines_buffer,
             bytemuck::cast_slice(lines),
-            Gl::DYNAMIC_DRAW,
         );
         self.num_line_vertices = lines.len() as i32;
-        gl.bind_buffer(Gl::ARRAY_BUFFER, Some(&self.image_quad_buffer));
-        gl.buffer_data_with_u8_array(
+    }
+
+    /// Replaces the image quad on the frustum's far plane.
+    pub fn set_image_quad(&mut self, image_quad: &[QuadVertex; 6]) {
+        write_buffer(
+            &self.gl,
             Gl::ARRAY_BUFFER,
+            &self.image_quad_buffer,
             bytemuck::cast_slice(image_quad),
-            Gl::DYNAMIC_DRAW,
         );
     }
 
-    /// Replaces the XR panel's texture with what `canvas` shows (uploaded straight from the
-    /// canvas, no copy through wasm) and moves its quad (lidar frame).
+    /// Replaces the XR panel's texture with what `canvas` shows and moves its quad (lidar frame).
     pub fn set_panel(
         &mut self,
         canvas: &web_sys::HtmlCanvasElement,
         quad: &[QuadVertex; 6],
     ) -> Result<(), JsValue> {
-        let gl = &self.gl;
-        let texture = match &self.panel_texture {
-            Some(texture) => texture.clone(),
-            None => new_texture(gl, Gl::LINEAR)?,
-        };
-        gl.bind_texture(Gl::TEXTURE_2D, Some(&texture));
-        gl.tex_image_2d_with_u32_and_u32_and_html_canvas_element(
-            Gl::TEXTURE_2D,
-            0,
-            Gl::RGBA8 as i32,
-            Gl::RGBA,
-            Gl::UNSIGNED_BYTE,
-            canvas,
-        )?;
+        let texture = canvas_texture(&self.gl, self.panel_texture.as_ref(), canvas)?;
         self.panel_texture = Some(texture);
         self.move_panel(quad);
         Ok(())
@@ -362,12 +351,11 @@ impl Renderer {
     /// Replaces the classic overlay's points (`[u, v, 0, value]`, see
     /// [`crate::geometry::overlay_points`]); the colour ramp spans `0..value_max`.
     pub fn set_overlay_points(&mut self, points: &[[f32; 4]], value_max: f32) {
-        let gl = &self.gl;
-        gl.bind_buffer(Gl::ARRAY_BUFFER, Some(&self.overlay_points_buffer));
-        gl.buffer_data_with_u8_array(
+        write_buffer(
+            &self.gl,
             Gl::ARRAY_BUFFER,
+            &self.overlay_points_buffer,
             bytemuck::cast_slice(points),
-            Gl::DYNAMIC_DRAW,
         );
         self.num_overlay_points = points.len() as i32;
         self.overlay_value_max = value_max.max(1e-3);
@@ -431,40 +419,29 @@ impl Renderer {
 
     /// The glyph atlas of the panel's text (drawn once, see [`crate::text`]).
     pub fn set_atlas(&mut self, canvas: &web_sys::HtmlCanvasElement) -> Result<(), JsValue> {
-        let gl = &self.gl;
-        let texture = new_texture(gl, Gl::LINEAR)?;
-        gl.tex_image_2d_with_u32_and_u32_and_html_canvas_element(
-            Gl::TEXTURE_2D,
-            0,
-            Gl::RGBA8 as i32,
-            Gl::RGBA,
-            Gl::UNSIGNED_BYTE,
-            canvas,
-        )?;
+        let texture = canvas_texture(&self.gl, None, canvas)?;
         self.atlas_texture = Some(texture);
         Ok(())
     }
 
     /// Replaces the panel's text quads (lidar frame, atlas coordinates).
     pub fn set_text(&mut self, quads: &[QuadVertex]) {
-        let gl = &self.gl;
-        gl.bind_buffer(Gl::ARRAY_BUFFER, Some(&self.text_buffer));
-        gl.buffer_data_with_u8_array(
+        write_buffer(
+            &self.gl,
             Gl::ARRAY_BUFFER,
+            &self.text_buffer,
             bytemuck::cast_slice(quads),
-            Gl::DYNAMIC_DRAW,
         );
         self.num_text_vertices = quads.len() as i32;
     }
 
     /// Moves the XR panel's quad (the world moved) without redrawing its texture.
     pub fn move_panel(&self, quad: &[QuadVertex; 6]) {
-        let gl = &self.gl;
-        gl.bind_buffer(Gl::ARRAY_BUFFER, Some(&self.panel_quad_buffer));
-        gl.buffer_data_with_u8_array(
+        write_buffer(
+            &self.gl,
             Gl::ARRAY_BUFFER,
+            &self.panel_quad_buffer,
             bytemuck::cast_slice(quad),
-            Gl::DYNAMIC_DRAW,
         );
     }
 

@@ -618,16 +618,16 @@ fn on_frame(app: &AppRef, state: &Rc<RefCell<XrState>>, time_ms: f64, frame: &Xr
     this.pump();
     this.sync_scene();
 
-    // The overlay with the controller ray, and the panel when its content changed.
-    let mut lines = this.overlay_lines();
+    // The overlay with the controller ray (the rest of it is rebuilt only when the scene
+    // changed), and the panel when its content changed.
+    let mut lines = this.overlay_lines().to_vec();
     let lidar_from_floor = xr.world.floor_from_lidar().inverse();
     if let Some((origin, direction)) = xr.right_ray {
         let a = lidar_from_floor.transform_point3(origin);
         let b = lidar_from_floor.transform_point3(origin + direction * 3.0);
         push_segment(&mut lines, a, b, [0.9, 0.9, 1.0, 0.8]);
     }
-    let image_quad = this.image_quad();
-    this.renderer.set_overlays(&lines, &image_quad);
+    this.renderer.set_lines(&lines);
     // The panel: its background and buttons when they change, its text (glyph quads, cheap)
     // when the text or the world moved.
     let panel = this.panel();
