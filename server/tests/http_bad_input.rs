@@ -422,6 +422,52 @@ async fn bad_requests_are_refused_and_store_nothing(db: &TestDb) -> anyhow::Resu
         1,
         "only the good edit is stored"
     );
+
+    // Two devices of the same holder: both resume the state. When both write under the same
+    // seq, the later one is refused (seq_conflict, the state, the connection closed), not
+    // acknowledged as if it were a resend of the other's edit.
+    let mut first = server.session(&job_id, &alice).await;
+    assert_eq!(first.next().await["state"]["last_seq"], 1);
+    let mut second = server.session(&job_id, &alice).await;
+    assert_eq!(second.next().await["state"]["last_seq"], 1);
+    second.send(json!({"seq": 2, "edit": {"redo": {}}})).await;
+    assert_eq!(second.next().await, json!({"ack": 2}));
+    assert_eq!(second.next().await["state"]["last_seq"], 2);
+    first.send(json!({"seq": 2, "edit": {"undo": {}}})).await;
+    let error = first.next().await;
+    assert_eq!(error["error"]["code"], "seq_conflict", "{error}");
+    assert!(
+        error["error"]["message"]
+            .as_str()
+            .unwrap()
+            .contains("from 3"),
+        "{error}"
+    );
+    assert_eq!(first.next().await["state"]["last_seq"], 2);
+    assert!(first.ended().await, "the conflicting connection is closed");
+    // Renumbered after the state, on a new connection, the edit is stored.
+    let mut first = server.session(&job_id, &alice).await;
+    assert_eq!(first.next().await["state"]["last_seq"], 2);
+    first.send(json!({"seq": 3, "edit": {"undo": {}}})).await;
+    assert_eq!(first.next().await, json!({"ack": 3}));
+    first.close().await;
+    // A resend of a stored edit is acknowledged again; another edit under a stored seq is not.
+    second.send(json!({"seq": 2, "edit": {"redo": {}}})).await;
+    assert_eq!(second.next().await, json!({"ack": 2}));
+    second.send(json!({"seq": 1, "edit": {"redo": {}}})).await;
+    assert_eq!(second.next().await["error"]["code"], "seq_conflict");
+    assert_eq!(second.next().await["state"]["last_seq"], 3);
+    assert!(second.ended().await);
+    let edits = server.state.store.load_session(&job_id).await?.edits;
+    let stored: Vec<(u64, &str)> = edits.iter().map(|(s, e)| (*s, e.as_str())).collect();
+    assert_eq!(
+        stored,
+        [
+            (1, r#"{"undo":{}}"#),
+            (2, r#"{"redo":{}}"#),
+            (3, r#"{"undo":{}}"#)
+        ]
+    );
     Ok(())
 }
 

@@ -845,10 +845,21 @@ async fn session_edits_are_ordered_checked_and_durable(db: &TestDb) -> anyhow::R
     }
     assert_eq!(
         store
-            .append_edit(&job, "tok_alice", 2, "{}", "{}", t + 10)
+            .append_edit(&job, "tok_alice", 2, &edit_json[1], "{}", t + 10)
             .await?,
-        AppendEdit::Duplicate
+        AppendEdit::Duplicate,
+        "a resend of the stored edit"
     );
+    assert_eq!(
+        store
+            .append_edit(&job, "tok_alice", 2, r#"{"undo":{}}"#, "{}", t + 10)
+            .await?,
+        AppendEdit::Conflict { last_seq: 3 },
+        "another edit under a stored seq (a second device)"
+    );
+    assert!(store.is_stored_edit(&job, 2, &edit_json[1]).await?);
+    assert!(!store.is_stored_edit(&job, 2, r#"{"undo":{}}"#).await?);
+    assert!(!store.is_stored_edit(&job, 9, &edit_json[1]).await?);
     assert_eq!(
         store
             .append_edit(&job, "tok_alice", 5, "{}", "{}", t + 10)

@@ -244,8 +244,20 @@ where
         };
         let expected = model.last_seq() + 1;
         if frame.seq < expected {
-            // A resend after a reconnect: it is durable already.
-            socket.send(text(&ServerFrame::Ack(frame.seq))?).await?;
+            let edit_json = serde_json::to_string(&frame.edit)?;
+            if state
+                .store
+                .is_stored_edit(&job_id, frame.seq, &edit_json)
+                .await?
+            {
+                // A resend after a reconnect: it is durable already.
+                socket.send(text(&ServerFrame::Ack(frame.seq))?).await?;
+            } else {
+                model = reload_model(&state, &job_id).await?;
+                let message = conflict_message(frame.seq, model.last_seq());
+                refuse(&mut socket, "seq_conflict", message, Some(&model)).await?;
+                break;
+            }
             continue;
         }
         if frame.seq > expected {
@@ -281,15 +293,18 @@ where
             AppendEdit::Duplicate => {}
             AppendEdit::Gap { expected } => {
                 // Another connection of the same holder wrote meanwhile: resynchronise.
-                let job = state
-                    .store
-                    .get_job(&job_id)
-                    .await?
-                    .ok_or_else(|| anyhow::anyhow!("job vanished"))?;
-                model = load_model(&state, &job).await?;
+                model = reload_model(&state, &job_id).await?;
                 let message = format!("expected seq {expected}");
                 refuse(&mut socket, "seq_gap", message, Some(&model)).await?;
                 continue;
+            }
+            AppendEdit::Conflict { last_seq } => {
+                // Frames already on the way follow the refused one's numbering: close, so the
+                // client renumbers all of them after the state (INTERFACES.md).
+                model = reload_model(&state, &job_id).await?;
+                let message = conflict_message(frame.seq, last_seq);
+                refuse(&mut socket, "seq_conflict", message, Some(&model)).await?;
+                break;
             }
             AppendEdit::NotHolder => {
                 refuse(&mut socket, "not_holder", CLAIM_LOST, None).await?;
@@ -316,4 +331,23 @@ where
         }
     }
     Ok(())
+}
+
+/// The session as stored, for a connection whose copy went stale because another connection
+/// of the same holder (a second device) wrote to it.
+async fn reload_model(state: &AppState, job_id: &str) -> anyhow::Result<SessionModel> {
+    let job = state
+        .store
+        .get_job(job_id)
+        .await?
+        .ok_or_else(|| anyhow::anyhow!("job {job_id} vanished"))?;
+    load_model(state, &job).await
+}
+
+fn conflict_message(seq: u64, last_seq: u64) -> String {
+    format!(
+        "seq {seq} holds another edit (written by another connection of this claim); \
+         renumber your unacknowledged edits from {} and send them again",
+        last_seq + 1
+    )
 }

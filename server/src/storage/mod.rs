@@ -652,8 +652,15 @@ pub struct SessionLog {
 pub enum AppendEdit {
     /// Stored durably (acknowledge it).
     Appended,
-    /// `seq` is already stored (a resend): nothing written; acknowledge it again.
+    /// `seq` is already stored with this very edit (a resend): nothing written; acknowledge it
+    /// again.
     Duplicate,
+    /// `seq` is already stored with a different edit: another connection of the same holder
+    /// (a second device) wrote it. Nothing written; the sender must renumber after `last_seq`.
+    Conflict {
+        /// The session's last stored seq.
+        last_seq: u64,
+    },
     /// `seq` skips ahead: the next stored edit must be `expected`.
     Gap {
         /// `last_seq + 1`.

@@ -25,7 +25,8 @@ impl Store {
     /// this order, nothing written unless `Appended`:
     /// 1. the caller (`token_id`) must hold a live claim on the job at `now_ms`, else `NotHolder`
     ///    (also for an unknown job);
-    /// 2. `seq <= last_seq` is a resend: `Duplicate`;
+    /// 2. `seq <= last_seq`: a resend of the stored edit is `Duplicate`, a different edit under
+    ///    that seq (from another connection) is `Conflict`;
     /// 3. `seq > last_seq + 1`: `Gap { expected: last_seq + 1 }`.
     pub async fn append_edit(
         &self,
@@ -53,7 +54,12 @@ impl Store {
         let last_seq = u64::try_from(last_seq.unwrap_or(0))
             .with_context(|| format!("negative last_seq in the session of job {job_id}"))?;
         if seq <= last_seq {
-            return Ok(AppendEdit::Duplicate);
+            let stored = stored_edit(&mut tx, job_id, seq_i64).await?;
+            return Ok(if stored.as_deref() == Some(edit_json) {
+                AppendEdit::Duplicate
+            } else {
+                AppendEdit::Conflict { last_seq }
+            });
         }
         if seq != last_seq + 1 {
             return Ok(AppendEdit::Gap {
@@ -91,6 +97,23 @@ impl Store {
         Ok(AppendEdit::Appended)
     }
 
+    /// Whether `edit_json` is what the session stored under `seq`: a resend of an edit that is
+    /// durable already. `false` when another edit holds that seq, or none does yet.
+    pub async fn is_stored_edit(
+        &self,
+        job_id: &str,
+        seq: u64,
+        edit_json: &str,
+    ) -> anyhow::Result<bool> {
+        let mut conn = self
+            .pool
+            .acquire()
+            .await
+            .context("opening a database connection")?;
+        let stored = stored_edit(&mut conn, job_id, to_i64(seq, "edit seq")?).await?;
+        Ok(stored.as_deref() == Some(edit_json))
+    }
+
     /// The session state after its last edit: `(last_seq, snapshot_json)`, or `None` before
     /// the first edit.
     pub async fn session_snapshot(&self, job_id: &str) -> anyhow::Result<Option<(u64, String)>> {
@@ -107,4 +130,17 @@ impl Store {
         })
         .transpose()
     }
+}
+
+async fn stored_edit(
+    conn: &mut sqlx::AnyConnection,
+    job_id: &str,
+    seq: i64,
+) -> anyhow::Result<Option<String>> {
+    sqlx::query_scalar("SELECT edit_json FROM session_edits WHERE job_id = $1 AND seq = $2")
+        .bind(job_id)
+        .bind(seq)
+        .fetch_optional(&mut *conn)
+        .await
+        .with_context(|| format!("reading edit {seq} of job {job_id}"))
 }
