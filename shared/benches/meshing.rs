@@ -1,10 +1,12 @@
 //! Meshing speed on a VLS-128-like sweep: 128 rings over −25°..+15°, 1800 firings a turn
 //! (230 400 points), of a simple analytic street: ground, two façades, a distant ring wall, poles
-//! and parked cars (boxes). Run with `cargo bench -p xrcal-shared --bench meshing`.
+//! and parked cars (boxes). Run with `cargo bench -p xrcal-shared --bench meshing`. The same mesh
+//! serves the ray casts of anchor picking: brute force against the [`RayIndex`].
 
 use criterion::{Criterion, Throughput, criterion_group, criterion_main};
+use glam::DVec3;
 use std::hint::black_box;
-use xrcal_shared::mesh::{MeshingParams, build_mesh};
+use xrcal_shared::mesh::{MeshingParams, RayIndex, build_mesh};
 use xrcal_shared::scan::PointCloud;
 
 const RINGS: usize = 128;
@@ -123,5 +125,35 @@ fn meshing(c: &mut Criterion) {
     group.finish();
 }
 
-criterion_group!(benches, meshing);
+/// One anchor pick: a ray from 1.5 m behind and above the lidar into the street, as the XR client
+/// casts it every frame while an anchor is dragged.
+fn ray_cast(c: &mut Criterion) {
+    let mesh =
+        build_mesh(&vls128_like_cloud(), &MeshingParams::default()).expect("the street meshes");
+    let origin = DVec3::new(-1.5, 0.3, 0.5);
+    let direction = DVec3::new(1.0, 0.35, -0.12);
+    let index = RayIndex::new(&mesh);
+    assert_eq!(
+        index.hit(origin, direction),
+        mesh.ray_hit(origin, direction)
+    );
+    assert!(index.hit(origin, direction).is_some());
+    let mut group = c.benchmark_group("ray_cast");
+    group.sample_size(20);
+    group.bench_function(
+        format!("brute_force_{}_triangles", mesh.triangles.len()),
+        |b| {
+            b.iter(|| mesh.ray_hit(black_box(origin), black_box(direction)));
+        },
+    );
+    group.bench_function("ray_index", |b| {
+        b.iter(|| index.hit(black_box(origin), black_box(direction)));
+    });
+    group.bench_function("ray_index_build", |b| {
+        b.iter(|| RayIndex::new(black_box(&mesh)));
+    });
+    group.finish();
+}
+
+criterion_group!(benches, meshing, ray_cast);
 criterion_main!(benches);

@@ -28,6 +28,7 @@ pub mod triangulate;
 mod tests;
 
 pub use glb::{GlbError, read_glb, write_glb};
+pub use raycast::RayIndex;
 pub use rings::{RingAssignment, RingSource, assign_rings};
 
 use crate::scan::PointCloud;
