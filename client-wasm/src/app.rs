@@ -3,7 +3,6 @@
 //! into edits. XR (`xr.rs`) drives the same [`App`].
 
 use std::cell::RefCell;
-use std::collections::VecDeque;
 use std::rc::Rc;
 
 use glam::DVec2;
@@ -20,6 +19,7 @@ use xrcal_shared::protocol::ServerFrame;
 use xrcal_shared::render::PointColorMode;
 
 use crate::calibration::Calibration;
+use crate::frame_cost::{FrameCost, FrameTimer, Phase};
 use crate::geometry::{
     LineVertex, anchor_color, far_plane_corners, frame_from_pixel, hud_clip_from_pixel, image_quad,
     overlay_points, push_anchor, push_frustum, push_lidar_model,
@@ -34,7 +34,6 @@ pub const NUDGE_STEPS: [(f64, f64); 4] = [(0.01, 0.001), (0.1, 0.01), (0.5, 0.05
 /// Hand and mouse motion in precision mode.
 pub const PRECISION_SCALE: f64 = 0.1;
 /// Frames whose CPU time is kept for the benchmark.
-const FRAME_HISTORY: usize = 600;
 /// The first reconnect comes this soon after a lost connection, milliseconds; later tries back
 /// off to at most [`MAX_RECONNECT_DELAY_MS`] (a refused or unreachable server is not hammered).
 const MIN_RECONNECT_DELAY_MS: i32 = 500;
@@ -86,15 +85,10 @@ pub struct App {
     overlay_lines: Vec<LineVertex>,
     /// What the overlay's points were projected for: (revision, by intensity).
     overlay_projected: Option<(u64, bool)>,
-    /// CPU milliseconds of recent frames (render and input handling in wasm).
-    pub frame_cpu_ms: VecDeque<f64>,
-    /// The same for the frames in which the pose or anchors changed (solver, depth map,
-    /// overlays): what a drag costs.
-    pub changed_frame_cpu_ms: VecDeque<f64>,
+    /// CPU milliseconds of recent frames (render and input handling in wasm), desktop and XR.
+    pub frame_cost: FrameCost,
     /// Whether this frame re-rendered the scene (set by [`Self::sync_scene`]).
     frame_changed_scene: bool,
-    /// Frames rendered so far (desktop and XR).
-    pub frames_total: u64,
     /// Draw calls of the last frame, per view.
     pub draw_calls_per_view: u32,
     /// Whether an XR session runs (the desktop loop then pauses).
@@ -111,7 +105,7 @@ pub struct App {
 /// Shared handle to the [`App`].
 pub type AppRef = Rc<RefCell<App>>;
 
-fn now_ms() -> f64 {
+pub fn now_ms() -> f64 {
     web_sys::window()
         .and_then(|w| w.performance())
         .map_or(0.0, |p| p.now())
@@ -165,10 +159,8 @@ impl App {
             rendered_revision: 0,
             overlay_lines: Vec::new(),
             overlay_projected: None,
-            frame_cpu_ms: VecDeque::with_capacity(FRAME_HISTORY),
-            changed_frame_cpu_ms: VecDeque::with_capacity(FRAME_HISTORY),
+            frame_cost: FrameCost::default(),
             frame_changed_scene: false,
-            frames_total: 0,
             draw_calls_per_view: 0,
             in_xr: false,
             reconnect_pending: false,
@@ -338,9 +330,10 @@ impl App {
     }
 
     fn render_desktop(&mut self) {
-        let started = now_ms();
+        let mut timer = FrameTimer::start(now_ms());
         self.pump();
         self.sync_scene();
+        timer.end(Phase::Update, now_ms());
         let (width, height) = fit_canvas(&self.canvas);
         let gl = self.renderer.gl();
         gl.bind_framebuffer(Gl::FRAMEBUFFER, None);
@@ -357,25 +350,14 @@ impl App {
         self.renderer.draw(&draw);
         self.draw_overlay(None, draw.viewport_px);
         self.draw_calls_per_view = self.draw_calls(&draw);
-        self.record_frame(now_ms() - started);
+        timer.end(Phase::Draw, now_ms());
+        self.record_frame(timer);
     }
 
     /// Keeps the CPU time of one frame.
-    pub fn record_frame(&mut self, cpu_ms: f64) {
+    pub fn record_frame(&mut self, timer: FrameTimer) {
         let changed = std::mem::take(&mut self.frame_changed_scene);
-        for (history, applies) in [
-            (&mut self.frame_cpu_ms, true),
-            (&mut self.changed_frame_cpu_ms, changed),
-        ] {
-            if !applies {
-                continue;
-            }
-            if history.len() == FRAME_HISTORY {
-                history.pop_front();
-            }
-            history.push_back(cpu_ms);
-        }
-        self.frames_total += 1;
+        self.frame_cost.record(timer.finish(now_ms()), changed);
     }
 
     /// The step of a nudge along `dof`, scaled by precision mode.
@@ -391,7 +373,7 @@ impl App {
     /// Places an anchor where `ray` meets the surface.
     pub fn anchor_at_ray(&mut self, ray: &Ray) -> Result<String, String> {
         let (_, point) = ray
-            .hit(&self.calibration.mesh)
+            .hit(&self.calibration.ray_index)
             .ok_or_else(|| "no surface there: aim at the mesh".to_owned())?;
         let result = self
             .calibration
@@ -569,6 +551,16 @@ pub fn connect(app: &AppRef) -> Result<(), JsValue> {
             wasm_bindgen_futures::spawn_local(async move {
                 sleep_ms(delay_ms).await;
                 app.borrow_mut().reconnect_pending = false;
+                // The claim may be gone (its lease ran out while the device slept, or it was
+                // released): claim again, which only renews a claim we still hold. If another
+                // person holds it now, say so; the connection then fails and is retried.
+                let (api, job_id) = {
+                    let this = app.borrow();
+                    (this.api.clone(), this.job_id.clone())
+                };
+                if let Err(error) = api.post(&format!("/jobs/{job_id}/claim"), None).await {
+                    app.borrow_mut().calibration.last_error = error.as_string();
+                }
                 if let Err(error) = connect(&app) {
                     app.borrow_mut().calibration.last_error = error.as_string();
                 }

@@ -6,7 +6,7 @@
 use glam::DVec3;
 use xrcal_shared::anchors::{AnchorSolution, AnchorSolver};
 use xrcal_shared::camera::CameraModel;
-use xrcal_shared::mesh::SurfaceMesh;
+use xrcal_shared::mesh::{RayIndex, SurfaceMesh};
 use xrcal_shared::pose::{PoseMatrix, RigidTransform};
 use xrcal_shared::protocol::{Anchor, Edit, Proposal, ServerFrame, SessionModel};
 
@@ -65,6 +65,8 @@ pub struct Calibration {
     pub camera: CameraModel,
     /// The job's surface.
     pub mesh: SurfaceMesh,
+    /// Ray casts against `mesh` (anchors are picked, and dragged in XR, every frame).
+    pub ray_index: RayIndex,
     /// The local mirror: the server's last state with the unacknowledged edits applied.
     model: SessionModel,
     solver: AnchorSolver,
@@ -91,6 +93,7 @@ impl Calibration {
     pub fn new(camera: CameraModel, mesh: SurfaceMesh, initial: PoseMatrix) -> Self {
         let mut calibration = Self {
             camera,
+            ray_index: RayIndex::new(&mesh),
             mesh,
             model: SessionModel::new(initial),
             solver: AnchorSolver::default(),
@@ -273,8 +276,10 @@ impl Calibration {
             }
             ServerFrame::Proposal(proposal) => self.proposal = Some(*proposal),
             ServerFrame::Error(error) => {
-                if error.code == "bad_edit" {
-                    self.stream.on_refused();
+                match error.code.as_str() {
+                    "bad_edit" => self.stream.on_refused(),
+                    "seq_conflict" => self.stream.on_conflict(),
+                    _ => {}
                 }
                 self.last_error = Some(error.message);
             }

@@ -3,7 +3,7 @@
 //! sits in the headset's world, and the pose readout of the panel. Tested natively.
 
 use glam::{DMat3, DMat4, DQuat, DVec2, DVec3, DVec4};
-use xrcal_shared::mesh::SurfaceMesh;
+use xrcal_shared::mesh::RayIndex;
 use xrcal_shared::pose::RigidTransform;
 use xrcal_shared::render::{ClipConvention, NormalizedWindow};
 
@@ -116,9 +116,9 @@ impl Ray {
         })
     }
 
-    /// The nearest point where the ray meets the mesh (either face), with its distance.
-    pub fn hit(&self, mesh: &SurfaceMesh) -> Option<(f64, DVec3)> {
-        mesh.ray_hit(self.origin_m, self.direction)
+    /// The nearest point where the ray meets the indexed mesh (either face), with its distance.
+    pub fn hit(&self, mesh: &RayIndex) -> Option<(f64, DVec3)> {
+        mesh.hit(self.origin_m, self.direction)
             .map(|t| (t, self.origin_m + t * self.direction))
     }
 }
@@ -283,6 +283,7 @@ impl PoseReadout {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use xrcal_shared::mesh::SurfaceMesh;
 
     fn close(a: DVec3, b: DVec3, tolerance: f64) -> bool {
         (a - b).length() <= tolerance
@@ -412,6 +413,7 @@ mod tests {
             triangles: vec![[0, 1, 2]],
         };
         let ray = Ray::through_ndc(&view.clip_from_lidar(1.5), 0.0, 0.0).expect("a ray");
+        let mesh = RayIndex::new(&mesh);
         let (_, point) = ray.hit(&mesh).expect("hits the wall");
         assert!(close(point, DVec3::new(12.0, 0.0, 0.0), 1e-9), "{point}");
         let miss = Ray::through_ndc(&view.clip_from_lidar(1.5), 0.9, 0.9).expect("a ray");

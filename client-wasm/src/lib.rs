@@ -1,14 +1,15 @@
 //! The browser client: WebGL2 rendering of the job's mesh with the camera image projected onto
 //! it, WebXR and desktop input, anchors through the shared solver, and the durable edit stream.
 //!
-//! - [`calibration`], [`stream`], [`interaction`], [`geometry`], [`panel`]: the session, the
-//!   edit stream's bookkeeping, input geometry and what is drawn besides the mesh — pure Rust,
-//!   tested natively;
+//! - [`calibration`], [`stream`], [`interaction`], [`geometry`], [`panel`], [`frame_cost`]: the
+//!   session, the edit stream's bookkeeping, input geometry, what is drawn besides the mesh and
+//!   the frame-time statistics — pure Rust, tested natively;
 //! - [`shaders`] (naga's GLSL of `shared/shaders/`), [`gl`], [`renderer`]: WebGL2;
 //! - [`app`] (loading, WebSocket, desktop loop and input), [`xr`] (WebXR), [`net`] (HTTP);
 //! - this file: what the pages call ([`start`], [`Client`], [`self_test`]).
 
 pub mod calibration;
+pub mod frame_cost;
 pub mod geometry;
 pub mod interaction;
 pub mod panel;

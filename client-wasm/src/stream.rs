@@ -57,6 +57,8 @@ pub struct EditStream {
     last_pose_ms: Option<f64>,
     /// Whether a connection is open and its state received.
     connected: bool,
+    /// Set by a `seq_conflict`: the next state renumbers (see [`Self::on_state`]).
+    renumber_on_state: bool,
 }
 
 impl EditStream {
@@ -135,27 +137,47 @@ impl EditStream {
     }
 
     /// `{"state": …}` (on connect, after undo/redo, after a refusal): the server holds
-    /// `last_seq`. Edits it holds are dropped; the rest are renumbered to follow it and sent
-    /// again. Returns the edits still to come, which the caller replays on the snapshot.
+    /// `last_seq`. Returns the edits the snapshot does not include yet, which the caller replays
+    /// on it.
+    ///
+    /// Normally our unacknowledged edits keep their numbers: those up to `last_seq` are probably
+    /// durable (their ack was lost with the connection) and are sent again, so that the server
+    /// confirms each (an ack) or says another device wrote that seq (`seq_conflict`); assuming
+    /// them durable from `last_seq` alone would lose them silently when a second device wrote.
+    /// After a `seq_conflict` every unacknowledged edit is renumbered to follow `last_seq`.
     pub fn on_state(&mut self, snapshot: &SessionSnapshot) -> Vec<Edit> {
         self.connected = true;
-        self.on_ack(snapshot.last_seq);
-        self.acked = snapshot.last_seq;
-        let mut seq = snapshot.last_seq;
-        for frame in &mut self.unacked {
-            seq += 1;
-            frame.seq = seq;
-        }
-        self.sent_up_to = snapshot.last_seq;
-        let mut later: Vec<Edit> = self.unacked.iter().map(|f| f.edit.clone()).collect();
+        let last_seq = snapshot.last_seq;
+        self.acked = self.acked.max(last_seq);
+        let mut later: Vec<Edit> = if std::mem::take(&mut self.renumber_on_state) {
+            for (frame, seq) in self.unacked.iter_mut().zip(last_seq + 1..) {
+                frame.seq = seq;
+            }
+            self.unacked.iter().map(|f| f.edit.clone()).collect()
+        } else {
+            self.unacked
+                .iter()
+                .filter(|f| f.seq > last_seq)
+                .map(|f| f.edit.clone())
+                .collect()
+        };
+        self.sent_up_to = self.unacked.front().map_or(last_seq, |f| f.seq - 1);
         later.extend(self.pending.iter().cloned());
         later
+    }
+
+    /// `{"error": {"code": "seq_conflict"}}`: another connection of this claim (a second
+    /// device) wrote under one of our numbers. The server closes the connection; the next state
+    /// renumbers every unacknowledged edit after the server's `last_seq`.
+    pub fn on_conflict(&mut self) {
+        self.renumber_on_state = true;
     }
 
     /// `{"error": {"code": "bad_edit"}}`: the first unacknowledged edit was refused (it used
     /// no seq); it is dropped. The state the server sends next renumbers the rest.
     pub fn on_refused(&mut self) {
         self.unacked.pop_front();
+        self.renumber_on_state = true;
     }
 
     /// The connection closed: what was written but not acknowledged is written again after
@@ -280,10 +302,11 @@ mod tests {
         stream.push(Edit::Undo {});
         assert!(stream.frames_to_send(10.0).is_empty());
         assert_eq!(stream.status(), StreamStatus::Offline);
-        // The server got 3 before the cut (its ack was lost).
+        // The server got 3 before the cut (its ack was lost): 3 is taken to be in the snapshot
+        // and sent again, for the server to confirm it.
         let replay = stream.on_state(&snapshot(3));
         assert_eq!(replay.len(), 3);
-        assert_eq!(seqs(&stream.frames_to_send(20.0)), [4, 5, 6]);
+        assert_eq!(seqs(&stream.frames_to_send(20.0)), [3, 4, 5, 6]);
         stream.on_ack(6);
         assert_eq!(stream.status(), StreamStatus::Saved);
         assert_eq!(stream.acked(), 6);
@@ -301,6 +324,54 @@ mod tests {
         let replay = stream.on_state(&snapshot(10));
         assert_eq!(replay, [Edit::Redo {}]);
         assert_eq!(seqs(&stream.frames_to_send(1.0)), [11]);
+    }
+
+    #[test]
+    fn edits_that_a_second_device_took_the_numbers_of_are_renumbered_not_lost() {
+        let mut stream = EditStream::new();
+        stream.on_state(&snapshot(20));
+        stream.push(Edit::Redo {});
+        stream.push(Edit::Undo {});
+        assert_eq!(seqs(&stream.frames_to_send(0.0)), [21, 22]);
+        // Another device wrote 21 and 22 meanwhile: the server refuses our 21, sends its state
+        // and closes.
+        stream.on_conflict();
+        let replay = stream.on_state(&snapshot(22));
+        assert_eq!(
+            replay,
+            [Edit::Redo {}, Edit::Undo {}],
+            "neither is in the snapshot"
+        );
+        assert_eq!(seqs(&stream.frames_to_send(1.0)), [23, 24]);
+        stream.on_disconnected();
+        // The reconnect's state: nothing new; both are sent again under their new numbers.
+        let replay = stream.on_state(&snapshot(22));
+        assert_eq!(replay.len(), 2);
+        assert_eq!(seqs(&stream.frames_to_send(2.0)), [23, 24]);
+        stream.on_ack(24);
+        assert_eq!(stream.status(), StreamStatus::Saved);
+        assert_eq!(stream.acked(), 24);
+    }
+
+    #[test]
+    fn a_lost_ack_is_confirmed_by_the_server_not_assumed() {
+        let mut stream = EditStream::new();
+        stream.on_state(&snapshot(20));
+        stream.push(Edit::Redo {});
+        assert_eq!(seqs(&stream.frames_to_send(0.0)), [21]);
+        stream.on_disconnected();
+        // The server is at 22 after the cut: our 21, or another device's 21 and 22.
+        assert!(stream.on_state(&snapshot(22)).is_empty());
+        assert_eq!(
+            seqs(&stream.frames_to_send(1.0)),
+            [21],
+            "sent again to be confirmed"
+        );
+        assert_eq!(stream.status(), StreamStatus::Saving);
+        // It was another device's: renumbered after the server's state.
+        stream.on_conflict();
+        assert_eq!(stream.on_state(&snapshot(22)), [Edit::Redo {}]);
+        assert_eq!(seqs(&stream.frames_to_send(2.0)), [23]);
     }
 
     #[test]

@@ -39,16 +39,6 @@ pub async fn xr_supported() -> bool {
     crate::xr::is_supported().await
 }
 
-/// Median and 95th percentile of frame times, milliseconds.
-fn quantiles(frame_ms: &std::collections::VecDeque<f64>) -> (Option<f64>, Option<f64>) {
-    let mut sorted: Vec<f64> = frame_ms.iter().copied().collect();
-    sorted.sort_by(f64::total_cmp);
-    let at = |q: f64| {
-        (!sorted.is_empty()).then(|| sorted[((sorted.len() - 1) as f64 * q).round() as usize])
-    };
-    (at(0.5), at(0.95))
-}
-
 fn action_named(name: &str) -> Option<Action> {
     Some(match name {
         "undo" => Action::Undo,
@@ -139,8 +129,8 @@ impl Client {
         let app = self.app.borrow();
         let calibration = &app.calibration;
         let solution = calibration.solution();
-        let (all_median, all_p95) = quantiles(&app.frame_cpu_ms);
-        let (changed_median, changed_p95) = quantiles(&app.changed_frame_cpu_ms);
+        let mut frames = app.frame_cost.summary();
+        frames["draw_calls_per_view"] = json!(app.draw_calls_per_view);
         let xr = crate::xr::XR_STATE.with(|state| {
             state.borrow().as_ref().map(|state| {
                 let state = state.borrow();
@@ -175,16 +165,7 @@ impl Client {
                 "vertices": calibration.mesh.vertices_m.len(),
                 "triangles": calibration.mesh.triangles.len(),
             },
-            "frames": {
-                "count": app.frame_cpu_ms.len(),
-                "total": app.frames_total,
-                "cpu_ms_median": all_median,
-                "cpu_ms_p95": all_p95,
-                "changed_count": app.changed_frame_cpu_ms.len(),
-                "changed_cpu_ms_median": changed_median,
-                "changed_cpu_ms_p95": changed_p95,
-                "draw_calls_per_view": app.draw_calls_per_view,
-            },
+            "frames": frames,
             "xr": xr,
         })
         .to_string()

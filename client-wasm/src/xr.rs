@@ -21,7 +21,8 @@ use web_sys::{
 };
 use xrcal_shared::pose::RigidTransform;
 
-use crate::app::{App, AppRef, PRECISION_SCALE};
+use crate::app::{App, AppRef, PRECISION_SCALE, now_ms};
+use crate::frame_cost::{FrameTimer, Phase};
 use crate::geometry::{QuadVertex, image_quad, push_segment};
 use crate::interaction::{Dof, Grab, Ray, WorldPlacement, nudge};
 use crate::panel::Action;
@@ -478,59 +479,125 @@ fn draw_panel(
     Ok(rects)
 }
 
-fn stick(source: &XrInputSource) -> (f64, f64, Vec<bool>) {
-    let Some(gamepad) = source.gamepad() else {
-        return (0.0, 0.0, Vec::new());
+/// One controller as the frame's start saw it.
+struct HandInput {
+    is_right: bool,
+    /// Thumbstick deflection (x right, y back), dead zone applied.
+    stick: (f64, f64),
+    buttons: Vec<bool>,
+    /// The pointing ray's pose, floor space.
+    ray: Option<RigidTransform>,
+    /// The grip's pose, floor space.
+    grip: Option<RigidTransform>,
+}
+
+/// One eye as the frame's start saw it.
+struct ViewInput {
+    viewport: [i32; 4],
+    projection: DMat4,
+    view_from_floor: DMat4,
+}
+
+/// Everything a frame needs from the WebXR runtime, read once at its start, so the rest of the
+/// frame is our own code (and its cost is measured apart from the runtime's: JavaScript under
+/// IWER here, native code in a headset's browser).
+struct FrameInput {
+    head_m: DVec3,
+    hands: Vec<HandInput>,
+    views: Vec<ViewInput>,
+    framebuffer: Option<web_sys::WebGlFramebuffer>,
+}
+
+fn read_hand(source: &XrInputSource, frame: &XrFrame, space: &XrReferenceSpace) -> HandInput {
+    let (stick, buttons) = match source.gamepad() {
+        Some(gamepad) => {
+            let gamepad: web_sys::Gamepad = gamepad.unchecked_into();
+            let axes = gamepad.axes();
+            let axis = |i: u32| axes.get(i).as_f64().unwrap_or(0.0);
+            let dead = |v: f64| if v.abs() < STICK_DEAD_ZONE { 0.0 } else { v };
+            let buttons = gamepad
+                .buttons()
+                .iter()
+                .map(|b| {
+                    let button: web_sys::GamepadButton = b.unchecked_into();
+                    button.pressed()
+                })
+                .collect();
+            ((dead(axis(2)), dead(axis(3))), buttons)
+        }
+        None => ((0.0, 0.0), Vec::new()),
     };
-    let gamepad: web_sys::Gamepad = gamepad.unchecked_into();
-    let axes = gamepad.axes();
-    let axis = |i: u32| axes.get(i).as_f64().unwrap_or(0.0);
-    let (x, y) = (axis(2), axis(3));
-    let dead = |v: f64| if v.abs() < STICK_DEAD_ZONE { 0.0 } else { v };
-    let buttons = gamepad
-        .buttons()
+    HandInput {
+        is_right: source.handedness() == XrHandedness::Right,
+        stick,
+        buttons,
+        ray: frame
+            .get_pose(&source.target_ray_space(), space)
+            .map(|pose| rigid_from_xr(&pose.transform())),
+        grip: source
+            .grip_space()
+            .and_then(|grip| frame.get_pose(&grip, space))
+            .map(|pose| rigid_from_xr(&pose.transform())),
+    }
+}
+
+fn read_frame(xr: &XrState, frame: &XrFrame) -> Option<FrameInput> {
+    let viewer: XrViewerPose = frame.get_viewer_pose(&xr.space)?;
+    let sources = xr.session.input_sources();
+    let hands = (0..sources.length())
+        .filter_map(|i| sources.get(i))
+        .map(|source| read_hand(&source.unchecked_into(), frame, &xr.space))
+        .collect();
+    let views = viewer
+        .views()
         .iter()
-        .map(|b| {
-            let button: web_sys::GamepadButton = b.unchecked_into();
-            button.pressed()
+        .filter_map(|view| {
+            let view: XrView = view.unchecked_into();
+            let viewport = xr.layer.get_viewport(&view)?;
+            Some(ViewInput {
+                viewport: [
+                    viewport.x(),
+                    viewport.y(),
+                    viewport.width(),
+                    viewport.height(),
+                ],
+                projection: mat4_from(&view.projection_matrix()),
+                view_from_floor: mat4_from(&view.transform().inverse().matrix()),
+            })
         })
         .collect();
-    (dead(x), dead(y), buttons)
+    Some(FrameInput {
+        head_m: rigid_from_xr(&viewer.transform()).translation_m,
+        hands,
+        views,
+        framebuffer: xr.layer.framebuffer(),
+    })
 }
 
 fn on_frame(app: &AppRef, state: &Rc<RefCell<XrState>>, time_ms: f64, frame: &XrFrame) {
-    let started = web_sys::window()
-        .and_then(|w| w.performance())
-        .map_or(0.0, |p| p.now());
+    let mut timer = FrameTimer::start(now_ms());
     let mut xr = state.borrow_mut();
+    let Some(input) = read_frame(&xr, frame) else {
+        return;
+    };
+    timer.end(Phase::Runtime, now_ms());
     let dt_s = xr
         .last_time_ms
         .map_or(0.0, |last| ((time_ms - last) / 1000.0).clamp(0.0, 0.1));
     xr.last_time_ms = Some(time_ms);
-    let Some(viewer): Option<XrViewerPose> = frame.get_viewer_pose(&xr.space) else {
-        return;
-    };
-    let head_m = rigid_from_xr(&viewer.transform()).translation_m;
+    let head_m = input.head_m;
 
     // Input: poses, sticks, buttons.
-    let sources = xr.session.input_sources();
     let mut pending_actions = Vec::new();
     xr.right_ray = None;
-    for i in 0..sources.length() {
-        let Some(source) = sources.get(i) else {
-            continue;
-        };
-        let source: XrInputSource = source.unchecked_into();
-        let is_right = source.handedness() == XrHandedness::Right;
-        let (stick_x, stick_y, buttons) = stick(&source);
-        if is_right && let Some(pose) = frame.get_pose(&source.target_ray_space(), &xr.space) {
-            let ray = rigid_from_xr(&pose.transform());
+    for hand in &input.hands {
+        let is_right = hand.is_right;
+        let (stick_x, stick_y) = hand.stick;
+        let buttons = &hand.buttons;
+        if is_right && let Some(ray) = hand.ray {
             xr.right_ray = Some((ray.translation_m, ray.rotation * DVec3::NEG_Z));
         }
-        let grip_pose = source
-            .grip_space()
-            .and_then(|grip| frame.get_pose(&grip, &xr.space))
-            .map(|pose| rigid_from_xr(&pose.transform()));
+        let grip_pose = hand.grip;
         let offset = if is_right { 0 } else { 4 };
         for (button, slot) in [(BUTTON_A, 0), (BUTTON_B, 1)] {
             let pressed = buttons.get(button as usize).copied().unwrap_or(false);
@@ -597,7 +664,7 @@ fn on_frame(app: &AppRef, state: &Rc<RefCell<XrState>>, time_ms: f64, frame: &Xr
                 .normalize_or(DVec3::X),
         };
         let mut this = app.borrow_mut();
-        if let Some((_, point)) = ray.hit(&this.calibration.mesh) {
+        if let Some((_, point)) = ray.hit(&this.calibration.ray_index) {
             let is_moved = this
                 .calibration
                 .anchors()
@@ -610,6 +677,7 @@ fn on_frame(app: &AppRef, state: &Rc<RefCell<XrState>>, time_ms: f64, frame: &Xr
         }
     }
     drop(xr);
+    timer.end(Phase::Input, now_ms());
     for action in pending_actions {
         App::act(app, action);
     }
@@ -660,34 +728,19 @@ fn on_frame(app: &AppRef, state: &Rc<RefCell<XrState>>, time_ms: f64, frame: &Xr
         xr.panel_text = Some(text_key);
     }
 
+    timer.end(Phase::Update, now_ms());
+
     // Both eyes.
     let gl = this.renderer.gl().clone();
-    let framebuffer = xr.layer.framebuffer();
-    gl.bind_framebuffer(Gl::FRAMEBUFFER, framebuffer.as_ref());
+    gl.bind_framebuffer(Gl::FRAMEBUFFER, input.framebuffer.as_ref());
     gl.clear_color(0.05, 0.06, 0.08, 1.0);
     gl.clear_depth(1.0);
     gl.clear(Gl::COLOR_BUFFER_BIT | Gl::DEPTH_BUFFER_BIT);
     let floor_from_lidar = xr.world.floor_from_lidar();
-    let views = viewer.views();
     let mut num_views = 0;
-    for view in views.iter() {
-        let view: XrView = view.unchecked_into();
-        let Some(viewport) = xr.layer.get_viewport(&view) else {
-            continue;
-        };
-        let projection = mat4_from(&view.projection_matrix());
-        let view_from_floor = mat4_from(&view.transform().inverse().matrix());
-        let clip_from_lidar = projection * view_from_floor * floor_from_lidar;
-        let draw = this.view_draw(
-            clip_from_lidar,
-            [
-                viewport.x(),
-                viewport.y(),
-                viewport.width(),
-                viewport.height(),
-            ],
-            true,
-        );
+    for view in &input.views {
+        let clip_from_lidar = view.projection * view.view_from_floor * floor_from_lidar;
+        let draw = this.view_draw(clip_from_lidar, view.viewport, true);
         this.renderer.draw(&draw);
         this.draw_overlay(Some(clip_from_lidar), draw.viewport_px);
         this.draw_calls_per_view = this.draw_calls(&draw);
@@ -695,8 +748,6 @@ fn on_frame(app: &AppRef, state: &Rc<RefCell<XrState>>, time_ms: f64, frame: &Xr
     }
     xr.views_last_frame = num_views;
     xr.frames += 1;
-    let ended = web_sys::window()
-        .and_then(|w| w.performance())
-        .map_or(0.0, |p| p.now());
-    this.record_frame(ended - started);
+    timer.end(Phase::Draw, now_ms());
+    this.record_frame(timer);
 }

@@ -333,6 +333,41 @@ fn print_frame_cost(mode: &str, cost: &Value) {
         cost["changed_count"],
         cost["draw_calls_per_view"]
     );
+    let phases = &cost["phases"];
+    let phase = |name: &str| format!("{} / {}", phases[name]["median_ms"], phases[name]["p95_ms"]);
+    eprintln!(
+        "  wasm (less the WebXR runtime's part) median {} ms, p95 {} ms; frames with a pose \
+         change median {} ms, p95 {} ms; by phase (median / p95 ms): runtime {}, input {}, \
+         update {}, draw {}",
+        cost["wasm_ms_median"],
+        cost["wasm_ms_p95"],
+        cost["changed_wasm_ms_median"],
+        cost["changed_wasm_ms_p95"],
+        phase("runtime"),
+        phase("input"),
+        phase("update"),
+        phase("draw"),
+    );
+    let traced = &cost["animation_frames"];
+    if !traced.is_null() {
+        eprintln!(
+            "  Chromium's trace, per frame ({} frames): main-thread CPU time median {} ms, p95 {} ms; \
+             wall time median {} ms, p95 {} ms",
+            traced["frames"],
+            traced["thread"]["median_ms"],
+            traced["thread"]["p95_ms"],
+            traced["wall"]["median_ms"],
+            traced["wall"]["p95_ms"],
+        );
+    }
+    let control = &cost["control"];
+    if !control.is_null() {
+        eprintln!(
+            "  control (a fixed JavaScript workload on the same thread meanwhile): median {} ms, \
+             p95 {} ms over {}",
+            control["median_ms"], control["p95_ms"], control["count"]
+        );
+    }
 }
 
 #[tokio::test(flavor = "multi_thread")]
@@ -373,9 +408,56 @@ async fn desktop_calibration_in_chromium() {
     assert_eq!(report["undo_changed_pose"], true);
     assert_eq!(report["redo_restored_pose"], true);
 
+    // Refine → proposal → Accept: the accepted pose is the proposal's, bit for bit, and it is
+    // logged.
+    let proposal = &report["proposal"];
+    eprintln!(
+        "refinement proposal: {} (panel: {})",
+        proposal, report["proposal_text"]
+    );
+    assert_eq!(
+        proposal["initial"], report["after_drag"],
+        "refined from the pose on screen"
+    );
+    assert_eq!(report["after_accept"], proposal["camera_from_lidar"]);
+    assert!(report["proposal_text"].as_str().unwrap().contains("refine"));
+
+    // The second device resumed the same state; its edit and the first's renumbered one are
+    // both logged.
+    let second = &report["second_device"];
+    assert_eq!(
+        second["resumed"], second["first"],
+        "the second device resumes the session"
+    );
+    eprintln!(
+        "second device: the first tab's edit after it was refused with: {}",
+        second["first_error"]
+    );
+
     let log = edit_log(&demo).await;
     check_log(&log, &camera, &mesh, &pose_of(&report["final"]));
     assert!(log.iter().any(|(_, e)| matches!(e, Edit::Undo {})));
+    let logged_at = |pose: &Value| {
+        let pose: PoseMatrix = serde_json::from_value(pose.clone()).unwrap();
+        log.iter().position(
+            |(_, e)| matches!(e, Edit::SetPose { camera_from_lidar } if *camera_from_lidar == pose),
+        )
+    };
+    assert!(
+        logged_at(&proposal["camera_from_lidar"]).is_some(),
+        "the accepted proposal is logged"
+    );
+    let second_at = logged_at(&second["pose"]).expect("the second device's edit is logged");
+    let first_at =
+        logged_at(&second["first_after"]).expect("the first's renumbered edit is logged");
+    assert!(first_at > second_at, "{first_at} after {second_at}");
+    // After the claim was lost, the client claimed the job again and its edit was stored.
+    let lost = &report["claim_lost"];
+    assert_eq!(lost["release_status"], 200);
+    eprintln!("claim lost: the client was told {}", lost["error"]);
+    let reclaimed_at =
+        logged_at(&lost["pose"]).expect("the edit made after the claim was lost is logged");
+    assert!(reclaimed_at > first_at);
     check_delivered(&demo, &report["final"]).await;
 }
 
@@ -387,6 +469,10 @@ async fn xr_calibration_in_chromium_with_iwer() {
     let (camera, mesh) = demo_assets(&demo).await;
     let report = tokio::task::block_in_place(|| run_browser("xr", &demo));
     print_frame_cost("xr", &report["frame_cost"]);
+    print_frame_cost(
+        "xr, dragging the camera with an anchor",
+        &report["frame_cost_moving"],
+    );
     assert_eq!(report["views_per_frame"], 2, "both eyes");
 
     // The hand moved 10 cm along floor +x; the camera's centre must move the same in the
@@ -412,6 +498,33 @@ async fn xr_calibration_in_chromium_with_iwer() {
         );
     }
     assert_eq!(report["precision_on"], true);
+
+    // The right thumbstick: a turn about the camera's own y axis, its centre kept.
+    let before = pose_of(&report["stick"]["before"]);
+    let after = pose_of(&report["stick"]["after"]);
+    let turn = after.compose(&before.inverse());
+    let (axis, _) = turn.rotation.to_axis_angle();
+    let angle_rad = turn.rotation.angle_between(glam::DQuat::IDENTITY);
+    let centre_moved_m = (after.inverse().translation_m - before.inverse().translation_m).length();
+    eprintln!(
+        "thumbstick: turned {:.3}° about {axis} (camera frame), centre moved {centre_moved_m:.1e} m",
+        angle_rad.to_degrees()
+    );
+    assert!(
+        angle_rad.to_degrees() > 0.05,
+        "the thumbstick turned the camera"
+    );
+    assert!(
+        axis.y.abs() > 1.0 - 1e-9,
+        "about the camera's y axis: {axis}"
+    );
+    assert!(centre_moved_m < 1e-9);
+    // Pushing the left one forward scales the world up.
+    let scale = &report["stick_world_scale"];
+    assert!(
+        scale["after"].as_f64().unwrap() > scale["before"].as_f64().unwrap() * 1.05,
+        "{scale}"
+    );
 
     let log = edit_log(&demo).await;
     let moves = check_log(&log, &camera, &mesh, &pose_of(&report["final"]));

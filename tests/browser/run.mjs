@@ -92,14 +92,87 @@ async function signInAndOpen(page) {
 }
 
 /** The wasm CPU time per frame over the last frames (the client keeps 600), and the frame rate
- * seen meanwhile (SwiftShader's, not a headset's). */
+ * seen meanwhile (SwiftShader's, not a headset's). Beside it, a control: a fixed JavaScript
+ * workload timed on the same main thread every 37 ms. Its spread is the machine's (two cores
+ * shared with SwiftShader's rasterizer threads), not the client's. */
 async function frameCost(page, frames = 60) {
+  await page.evaluate(() => {
+    window.__control = [];
+    const work = () => {
+      let x = 0;
+      for (let i = 0; i < 25000; i++) x += Math.sqrt(i + (x % 7));
+      return x;
+    };
+    window.__controlTimer = setInterval(() => {
+      const started = performance.now();
+      window.__controlSink = work();
+      window.__control.push(performance.now() - started);
+    }, 37);
+  });
+  const tracing = await startThreadTimes(page);
   const before = await state(page);
   const started = Date.now();
   const frameCount = (s) => s.frames.total;
   await waitFor(page, (s) => frameCount(s) >= frameCount(before) + frames, 'frames for the benchmark', 180000);
   const after = await state(page);
-  return { ...after.frames, frames_per_second: (frameCount(after) - frameCount(before)) / ((Date.now() - started) / 1000) };
+  const animationFrames = await tracing.stop();
+  const control = (await page.evaluate(() => {
+    clearInterval(window.__controlTimer);
+    return window.__control;
+  })).sort((a, b) => a - b);
+  const at = (q) => control[Math.round((control.length - 1) * q)];
+  return {
+    ...after.frames,
+    frames_per_second: (frameCount(after) - frameCount(before)) / ((Date.now() - started) / 1000),
+    control: { count: control.length, median_ms: at(0.5), p95_ms: at(0.95) },
+    animation_frames: animationFrames,
+  };
+}
+
+/** Chromium's own trace of the page's animation-frame callbacks (`FireAnimationFrame`), per
+ * displayed frame: the wall time and the main thread's CPU time (`tdur`), which leaves out the
+ * time the thread was preempted or waited (for SwiftShader's GPU process, say). It is all the
+ * page's JavaScript and wasm in the frame: in XR also IWER's (the emulated runtime). */
+async function startThreadTimes(page) {
+  const cdp = await page.context().newCDPSession(page);
+  const events = [];
+  cdp.on('Tracing.dataCollected', ({ value }) => events.push(...value));
+  const done = new Promise((resolve) => cdp.once('Tracing.tracingComplete', resolve));
+  await cdp.send('Tracing.start', { categories: 'devtools.timeline', transferMode: 'ReportEvents' });
+  return {
+    async stop() {
+      await cdp.send('Tracing.end');
+      await done;
+      await cdp.detach();
+      const callbacks = events
+        .filter((e) => e.name === 'FireAnimationFrame' && e.ph === 'X' && e.dur !== undefined && e.tdur !== undefined)
+        .sort((a, b) => a.ts - b.ts);
+      // IWER runs a short callback of its own just before the session's frame callback: the
+      // callbacks that follow each other within 2 ms make one displayed frame.
+      const frames = [];
+      for (const e of callbacks) {
+        const last = frames[frames.length - 1];
+        if (last && e.ts <= last.end + 2000) {
+          last.dur += e.dur;
+          last.tdur += e.tdur;
+          last.end = e.ts + e.dur;
+        } else {
+          frames.push({ dur: e.dur, tdur: e.tdur, end: e.ts + e.dur });
+        }
+      }
+      const quantiles = (values) => {
+        const sorted = values.slice().sort((a, b) => a - b);
+        const at = (q) => (sorted.length ? sorted[Math.round((sorted.length - 1) * q)] / 1000 : null);
+        return { median_ms: at(0.5), p95_ms: at(0.95) };
+      };
+      return {
+        callbacks: callbacks.length,
+        frames: frames.length,
+        wall: quantiles(frames.map((f) => f.dur)),
+        thread: quantiles(frames.map((f) => f.tdur)),
+      };
+    },
+  };
 }
 
 async function desktop() {
@@ -122,6 +195,17 @@ async function desktop() {
   for (let i = 1; i <= 10; i++) await page.mouse.move(640 + 6 * i, 400 + 2 * i);
   await page.mouse.up({ button: 'right' });
   report.after_drag = (await saved(page)).camera_from_lidar;
+
+  // Refine with the panel's button: the server's proposal appears in the panel; Accept makes it
+  // the pose.
+  await page.click('#buttons button[data-action=refine]');
+  const proposed = await waitFor(page, (s) => s.proposal !== null, 'the refinement proposal', 120000);
+  report.proposal = proposed.proposal;
+  await page.waitForFunction(() => document.getElementById('proposal').textContent.startsWith('refinement'), null, { timeout: 30000 });
+  report.proposal_text = await page.textContent('#proposal');
+  await page.click('#buttons button[data-action=accept]');
+  report.after_accept = (await saved(page)).camera_from_lidar;
+  await canvas.focus();
 
   // Click the surface to pin an anchor; the view looks where the camera does, so the middle
   // band of the canvas is on the image. Try a few spots until one is on the mesh and in view.
@@ -167,16 +251,49 @@ async function desktop() {
   report.undo_changed_pose = JSON.stringify(undone.camera_from_lidar) !== JSON.stringify(reconnected.camera_from_lidar);
   report.redo_restored_pose = JSON.stringify(redone.camera_from_lidar) === JSON.stringify(reconnected.camera_from_lidar);
 
+  // A second device (here a second tab, with its own WebSocket) opens the job from the demo's
+  // link: it resumes the session's state. It turns the camera while the first still numbers
+  // after its own last edit, so the first's next edit meets seq_conflict and must be
+  // renumbered, not lost.
+  const other = await context.newPage();
+  await other.goto(`${base}/calibrate.html?job=${jobId}#token=${staffToken}`);
+  await other.waitForSelector('body[data-ready=true]', { state: 'attached', timeout: 120000 });
+  const resumed = await waitFor(other, (s) => s.has_state && s.status === 'saved', 'the second device');
+  report.second_device = { resumed: { camera_from_lidar: resumed.camera_from_lidar, anchors: resumed.anchors }, first: { camera_from_lidar: redone.camera_from_lidar, anchors: redone.anchors } };
+  await other.locator('#view').focus();
+  await other.keyboard.press('l');
+  report.second_device.pose = (await saved(other)).camera_from_lidar;
+  await other.close();
+  await page.bringToFront();
+  await canvas.focus();
+  const connectionsBefore = (await state(page)).connections;
+  await page.keyboard.press('k');
+  const afterConflict = await waitFor(page, (s) => s.connections > connectionsBefore && s.status === 'saved' && s.unacknowledged === 0, 'the renumbered edit saved');
+  report.second_device.first_after = afterConflict.camera_from_lidar;
+  report.second_device.first_error = afterConflict.last_error;
+
+  // The claim is lost (released through the API here, as a lease that ran out would be): the next
+  // edit is refused (not_holder) and the connection closed; the client claims the job again when
+  // it reconnects, and the edit is saved.
+  const released = await fetch(`${base}/api/v1/jobs/${jobId}/release`, { method: 'POST', headers: { Authorization: `Bearer ${staffToken}` } });
+  report.claim_lost = { release_status: released.status };
+  const connectionsBeforeLoss = (await state(page)).connections;
+  await page.keyboard.press('i');
+  const reclaimed = await waitFor(page, (s) => s.connections > connectionsBeforeLoss && s.status === 'saved' && s.unacknowledged === 0, 'the edit saved after claiming again');
+  report.claim_lost.pose = reclaimed.camera_from_lidar;
+  report.claim_lost.error = reclaimed.last_error;
+
   await page.screenshot({ path: join(out, 'desktop-anchor.png') });
   report.frame_cost = await frameCost(page);
 
   // The frame cost while the pose changes every frame (a slow right-drag), then the classic
   // overlay (V): the image as a flat panel with the points projected into it.
+  const draggingTrace = await startThreadTimes(page);
   await page.mouse.move(500, 500);
   await page.mouse.down({ button: 'right' });
   for (let i = 1; i <= 60; i++) { await page.mouse.move(500 + i, 500); await sleep(20); }
   await page.mouse.up({ button: 'right' });
-  report.frame_cost_moving = (await saved(page)).frames;
+  report.frame_cost_moving = { ...(await saved(page)).frames, animation_frames: await draggingTrace.stop() };
   const drawCallsBefore = (await state(page)).frames.draw_calls_per_view;
   await page.keyboard.press('v');
   await frameCost(page, 5);
@@ -254,6 +371,12 @@ async function xr() {
   report.precise_grab = { before: afterGrab.camera_from_lidar, after: afterPrecise.camera_from_lidar, hand_moved_floor_m: [0.1, 0, 0] };
   await button('a-button', 1); await frames(2); await button('a-button', 0); await frames(2);
 
+  // The right thumbstick pushed right turns the camera about its own vertical axis.
+  const stickAxes = (hand, x, y) => page.evaluate(([hand, x, y]) => window.__xrDevice.controllers[hand].updateAxes('thumbstick', x, y), [hand, x, y]);
+  const beforeStick = await saved(page);
+  await stickAxes('right', 0.8, 0); await frames(8); await stickAxes('right', 0, 0); await frames(2);
+  report.stick = { before: beforeStick.camera_from_lidar, after: (await saved(page)).camera_from_lidar };
+
   // The trigger on the surface ahead (slightly down, where the camera looks) pins an anchor.
   let anchored = false;
   for (const dir of [[0, -0.25, -1], [0.1, -0.3, -1], [-0.1, -0.2, -1], [0, -0.4, -1], [0, -0.1, -1]]) {
@@ -289,6 +412,7 @@ async function xr() {
 
   // Keep moving the hand (and turning it) while the anchor holds; cut the WebSocket mid-drag.
   await setRight(grip); await frames(2);
+  const draggingTrace = await startThreadTimes(page);
   await button('squeeze', 1); await frames(3);
   for (let i = 1; i <= 24; i++) {
     const angle = 0.01 * i;
@@ -296,12 +420,20 @@ async function xr() {
     if (i === 12) await page.evaluate(() => window.xrcal.drop_connection());
     await frames(1);
   }
-  await button('squeeze', 0); await frames(3);
+  await button('squeeze', 0);
+  const dragFrames = await draggingTrace.stop();
+  await frames(3);
   const afterCut = await waitFor(page, (s) => s.connections >= 2 && s.status === 'saved' && s.unacknowledged === 0, 'the reconnect');
   report.connections = afterCut.connections;
   report.residuals_after_moves = afterCut.residuals_px;
+  report.frame_cost_moving = { ...afterCut.frames, animation_frames: dragFrames };
   report.frame_cost = await frameCost(page);
   await page.screenshot({ path: join(out, 'xr-anchor.png') });
+
+  // The left thumbstick pushed forward scales the world up about the head (the panel stays).
+  const scaleBefore = (await state(page)).xr.world_scale;
+  await stickAxes('left', 0, -0.8); await frames(6); await stickAxes('left', 0, 0); await frames(2);
+  report.stick_world_scale = { before: scaleBefore, after: (await state(page)).xr.world_scale };
 
   // Submit by pointing the right controller at the panel's Submit button and pulling the trigger.
   const target = afterCut.xr.buttons.find((b) => b.action === 'submit');
