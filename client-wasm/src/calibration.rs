@@ -278,7 +278,7 @@ impl Calibration {
             ServerFrame::Error(error) => {
                 match error.code.as_str() {
                     "bad_edit" => self.stream.on_refused(),
-                    "seq_conflict" => self.stream.on_conflict(),
+                    "seq_conflict" | "seq_gap" => self.stream.on_conflict(),
                     _ => {}
                 }
                 self.last_error = Some(error.message);

@@ -148,7 +148,7 @@ impl EditStream {
     pub fn on_state(&mut self, snapshot: &SessionSnapshot) -> Vec<Edit> {
         self.connected = true;
         let last_seq = snapshot.last_seq;
-        self.acked = self.acked.max(last_seq);
+        self.acked = last_seq;
         let mut later: Vec<Edit> = if std::mem::take(&mut self.renumber_on_state) {
             for (frame, seq) in self.unacked.iter_mut().zip(last_seq + 1..) {
                 frame.seq = seq;
@@ -167,8 +167,9 @@ impl EditStream {
     }
 
     /// `{"error": {"code": "seq_conflict"}}`: another connection of this claim (a second
-    /// device) wrote under one of our numbers. The server closes the connection; the next state
-    /// renumbers every unacknowledged edit after the server's `last_seq`.
+    /// device) wrote under one of our numbers; the server closes the connection. Also
+    /// `seq_gap`: our numbers skip past the server's. Either way the next state renumbers every
+    /// unacknowledged edit after the server's `last_seq`.
     pub fn on_conflict(&mut self) {
         self.renumber_on_state = true;
     }
@@ -372,6 +373,22 @@ mod tests {
         stream.on_conflict();
         assert_eq!(stream.on_state(&snapshot(22)), [Edit::Redo {}]);
         assert_eq!(seqs(&stream.frames_to_send(2.0)), [23]);
+    }
+
+    #[test]
+    fn a_gap_renumbers_after_the_servers_state() {
+        let mut stream = EditStream::new();
+        stream.on_state(&snapshot(10));
+        stream.push(Edit::Redo {});
+        assert_eq!(seqs(&stream.frames_to_send(0.0)), [11]);
+        // The server is behind our numbering (say, restored from an older backup): seq_gap
+        // with its state, and the edit goes again right after it, not forever as 11.
+        stream.on_conflict();
+        assert_eq!(stream.on_state(&snapshot(8)), [Edit::Redo {}]);
+        assert_eq!(seqs(&stream.frames_to_send(1.0)), [9]);
+        stream.on_ack(9);
+        stream.push(Edit::Undo {});
+        assert_eq!(seqs(&stream.frames_to_send(2.0)), [10]);
     }
 
     #[test]
