@@ -149,7 +149,7 @@ pub async fn enter(app: &AppRef) -> Result<(), JsValue> {
         JsFuture::from(session.request_reference_space(XrReferenceSpaceType::LocalFloor))
             .await?
             .unchecked_into();
-    let (panel_canvas, panel_context) = panel_canvas()?;
+    let (panel_canvas, panel_context) = canvas_2d(PANEL_PX)?;
     app.borrow_mut().renderer.set_atlas(&glyph_atlas()?)?;
     let state = Rc::new(RefCell::new(XrState {
         session: session.clone(),
@@ -378,7 +378,6 @@ fn panel_quad(world: &WorldPlacement) -> [QuadVertex; 6] {
     image_quad(&panel_corners_floor(0.0).map(|corner| lidar_from_floor.transform_point3(corner)))
 }
 
-/// Draws the panel's text and buttons; returns the RGBA rows and the button rectangles.
 /// Panel text: where the first line starts and each character's size, panel coordinates (a
 /// 640 × 448 px panel with 14 × 26 px characters).
 const TEXT_ORIGIN: [f64; 2] = [16.0 / 640.0, 10.0 / 448.0];
@@ -389,17 +388,7 @@ const TEXT_MAX_CHARS: usize = 43;
 
 /// The glyph atlas: white monospace glyphs on transparent cells.
 fn glyph_atlas() -> Result<HtmlCanvasElement, JsValue> {
-    let document = web_sys::window()
-        .and_then(|w| w.document())
-        .ok_or_else(|| JsValue::from_str("no document"))?;
-    let canvas: HtmlCanvasElement = document.create_element("canvas")?.dyn_into()?;
-    let [width, height] = text::atlas_size_px();
-    canvas.set_width(width);
-    canvas.set_height(height);
-    let context: CanvasRenderingContext2d = canvas
-        .get_context("2d")?
-        .ok_or_else(|| JsValue::from_str("no 2d context"))?
-        .dyn_into()?;
+    let (canvas, context) = canvas_2d(text::atlas_size_px())?;
     context.set_fill_style_str("#e8ecf4");
     context.set_font("32px monospace");
     context.set_text_baseline("middle");
@@ -427,13 +416,15 @@ fn panel_corners_floor(lift_m: f64) -> [DVec3; 4] {
     ]
 }
 
-/// The panel's 2D canvas, made once per session.
-fn panel_canvas() -> Result<(HtmlCanvasElement, CanvasRenderingContext2d), JsValue> {
+/// A detached canvas of `[width, height]` pixels with its 2D context (the panel's, made once per
+/// session, and the glyph atlas).
+fn canvas_2d(
+    [width, height]: [u32; 2],
+) -> Result<(HtmlCanvasElement, CanvasRenderingContext2d), JsValue> {
     let document = web_sys::window()
         .and_then(|w| w.document())
         .ok_or_else(|| JsValue::from_str("no document"))?;
     let canvas: HtmlCanvasElement = document.create_element("canvas")?.dyn_into()?;
-    let [width, height] = PANEL_PX;
     canvas.set_width(width);
     canvas.set_height(height);
     let context: CanvasRenderingContext2d = canvas

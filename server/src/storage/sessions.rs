@@ -54,7 +54,7 @@ impl Store {
         let last_seq = u64::try_from(last_seq.unwrap_or(0))
             .with_context(|| format!("negative last_seq in the session of job {job_id}"))?;
         if seq <= last_seq {
-            let stored = stored_edit(&mut tx, job_id, seq_i64).await?;
+            let stored = stored_edit(&mut *tx, job_id, seq_i64).await?;
             return Ok(if stored.as_deref() == Some(edit_json) {
                 AppendEdit::Duplicate
             } else {
@@ -105,12 +105,7 @@ impl Store {
         seq: u64,
         edit_json: &str,
     ) -> anyhow::Result<bool> {
-        let mut conn = self
-            .pool
-            .acquire()
-            .await
-            .context("opening a database connection")?;
-        let stored = stored_edit(&mut conn, job_id, to_i64(seq, "edit seq")?).await?;
+        let stored = stored_edit(&self.pool, job_id, to_i64(seq, "edit seq")?).await?;
         Ok(stored.as_deref() == Some(edit_json))
     }
 
@@ -132,15 +127,15 @@ impl Store {
     }
 }
 
-async fn stored_edit(
-    conn: &mut sqlx::AnyConnection,
+async fn stored_edit<'c>(
+    executor: impl sqlx::Executor<'c, Database = sqlx::Any>,
     job_id: &str,
     seq: i64,
 ) -> anyhow::Result<Option<String>> {
     sqlx::query_scalar("SELECT edit_json FROM session_edits WHERE job_id = $1 AND seq = $2")
         .bind(job_id)
         .bind(seq)
-        .fetch_optional(&mut *conn)
+        .fetch_optional(executor)
         .await
         .with_context(|| format!("reading edit {seq} of job {job_id}"))
 }
