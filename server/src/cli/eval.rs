@@ -104,6 +104,7 @@ struct Row {
     uncertainty: Uncertainty,
     num_anchors: usize,
     refused: Option<String>,
+    cost_final: f64,
     millis: f64,
 }
 
@@ -293,6 +294,7 @@ fn run_job(
         uncertainty: outcome.uncertainty,
         num_anchors: anchors.len(),
         refused: outcome.refused,
+        cost_final: outcome.cost_final,
         millis,
     })
 }
@@ -368,6 +370,7 @@ fn report_json(rows: &[Row], args: &EvalArgs) -> serde_json::Value {
                 "uncertainty": r.uncertainty,
                 "anchors": r.num_anchors,
                 "refused": r.refused,
+                "cost_final": r.cost_final,
                 "millis": r.millis,
             })
         })
