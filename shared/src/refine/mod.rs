@@ -11,11 +11,13 @@
 //! points, the normalised information distance between lidar reflectance and image grey level
 //! ([`RefineOptions::nid_weight`]), the anchors' reprojection errors, and a prior that keeps the
 //! pose near the start. It is
-//! minimised coarse to fine by Levenberg–Marquardt (the robust scale shrinking stage by stage),
-//! from the start, from the start turned by ±[`RefineOptions::multi_start_deg`] about each camera
-//! axis, and from the best rotation of a grid search on the intensity term; the best final-scale
-//! objective wins; the search is bounded ([`RefineOptions::max_rotation_deg`],
-//! [`RefineOptions::max_translation_m`]).
+//! minimised coarse to fine by Levenberg–Marquardt (the robust scale shrinking stage by stage)
+//! from the start and from the best rotation of a grid search on the intensity term, and at the
+//! final scale alone from the best poses of a rotation grid on the final objective itself, run
+//! at the start and at the start moved sideways and up/down ([`RefineOptions::fine_grid_step_deg`]):
+//! the coarse stages' blurred edges can pull a start away from the final objective's narrow basin,
+//! and a translation error shifts the rotation that fits. The best final-scale objective wins; the
+//! search is bounded ([`RefineOptions::max_rotation_deg`], [`RefineOptions::max_translation_m`]).
 //!
 //! **Observability and refusal.** At the optimum the edge term's information (Gauss–Newton, with
 //! the residual variance measured from the residuals and inflated for correlation) is compared
@@ -31,7 +33,9 @@
 //! plus a floor for the model's own error ([`RefineOptions::model_rotation_sigma_deg`],
 //! [`RefineOptions::model_translation_sigma_m`]: motion during the sweep, silhouettes versus image
 //! edges), plus the disagreement between the edges alone and the intensity term alone (where they
-//! disagree, at least one is biased). That estimate is fused with what the person gave (anchors
+//! disagree, at least one is biased), plus the spread of the other minima the search found,
+//! each weighted by its likelihood relative to the best ([`RefineOptions::rival_minima`]). That
+//! estimate is fused with what the person gave (anchors
 //! and the start prior), and the held axes feed their start uncertainty into the free ones. The
 //! reported [`Uncertainty`] is the radius that holds the rotation (degrees) and the translation
 //! (metres) error with probability [`RefineOptions::confidence`] under the resulting covariance;
@@ -152,6 +156,19 @@ pub struct RefineOptions {
     pub nid_grid_step_deg: f64,
     /// See `nid_grid_step_deg`.
     pub nid_grid_half_steps: i32,
+    /// The final-scale grid: the rotation step (degrees) and steps on each side of the start
+    /// (0: no grid).
+    pub fine_grid_step_deg: f64,
+    /// See `fine_grid_step_deg`.
+    pub fine_grid_half_steps: i32,
+    /// The final-scale grid runs at the start and at the start moved by this much along camera
+    /// x, y or both (the eight neighbours), metres.
+    pub fine_grid_translation_m: f64,
+    /// How many of the final-scale grid's best poses (one per translation) are minimised.
+    pub fine_grid_keep: usize,
+    /// Count the spread of the other minima found, weighted by their likelihood relative to the
+    /// best, as the scene's uncertainty.
+    pub rival_minima: bool,
     /// The intensity term (NID) uses at most this many points.
     pub nid_max_points: usize,
     /// Refuse with fewer lidar edge points in view.
@@ -179,7 +196,7 @@ impl Default for RefineOptions {
             clutter_density: 0.1,
             block_px: 24.0,
             held_axes: [false, false, false, false, false, true],
-            multi_start_deg: 0.75,
+            multi_start_deg: 0.0,
             cross_check: true,
             model_rotation_sigma_deg: 0.25,
             model_translation_sigma_m: 0.04,
@@ -187,6 +204,11 @@ impl Default for RefineOptions {
             nid_weight: 5000.0,
             nid_grid_step_deg: 0.3,
             nid_grid_half_steps: 5,
+            fine_grid_step_deg: 0.25,
+            fine_grid_half_steps: 4,
+            fine_grid_translation_m: 0.06,
+            fine_grid_keep: 3,
+            rival_minima: true,
             nid_max_points: 5000,
             min_edges_in_view: 60,
             confidence: 0.9,
@@ -404,10 +426,11 @@ pub fn refine(input: &RefineInput<'_>, options: &RefineOptions) -> RefineOutcome
         nid: nid_term,
     };
 
-    // Coarse to fine from several starts: the start and the start turned by ±`multi_start_deg`
-    // about each camera axis; each is carried through the stages (the robust scale shrinking),
-    // and the one with the lowest final-scale objective (on the edge points in view at the start,
-    // so that all are judged alike) wins.
+    // Coarse to fine from the start, from the start turned by ±`multi_start_deg` about each camera
+    // axis (when set) and from the intensity term's grid; each is carried through the stages (the
+    // robust scale shrinking); the final-scale grid's poses go through the last stage only. The
+    // one with the lowest final-scale objective (on the edge points in view at the start, so that
+    // all are judged alike) wins.
     let final_scale = options.robust_scales_px.last().copied().unwrap_or(2.0);
     let soft_maps = |scale: f64| {
         (options.matching == EdgeMatching::Soft)
@@ -445,46 +468,25 @@ pub fn refine(input: &RefineInput<'_>, options: &RefineOptions) -> RefineOutcome
             }
         }
     }
-    // The intensity term's own search over rotation: a grid, then a finer grid around the best.
+    // The intensity term's own search over rotation.
     if let Some(term) = context.nid.as_ref().filter(|_| options.nid_weight > 0.0) {
-        let rotation_variance = prior_sigma[0] * prior_sigma[0];
-        let objective = |delta: &RigidTransform| {
-            let w = delta.rotation_vector_rad();
-            options.nid_weight * term.value(&level, delta)
-                + 0.5 * w.length_squared() / rotation_variance
-        };
-        let mut best = RigidTransform::IDENTITY;
-        let mut step = options.nid_grid_step_deg.to_radians();
-        let mut half_steps = options.nid_grid_half_steps;
-        for _round in 0..2 {
-            let centre = best;
-            let mut best_cost = objective(&centre);
-            for i in -half_steps..=half_steps {
-                for j in -half_steps..=half_steps {
-                    for k in -half_steps..=half_steps {
-                        let w = [
-                            f64::from(i) * step,
-                            f64::from(j) * step,
-                            f64::from(k) * step,
-                            0.0,
-                            0.0,
-                            0.0,
-                        ];
-                        let candidate = apply_step(&centre, &w);
-                        let cost = objective(&candidate);
-                        if cost < best_cost {
-                            best_cost = cost;
-                            best = candidate;
-                        }
-                    }
-                }
-            }
-            step /= f64::from(half_steps.max(1));
-            half_steps = 2;
-        }
-        candidates.push(best);
+        candidates.push(nid_grid_search(term, &level, options, &prior_sigma));
     }
     let always_free: FreeMask = std::array::from_fn(|i| !options.held_axes[i]);
+    // The final-scale objective's own search: the coarse stages' blurred edges pull even a start
+    // at the truth away from the final objective's narrow basin, and a sideways translation
+    // error shifts the rotation that fits (the two trade along a valley). So: a rotation grid on
+    // the final objective at the start and at the start moved sideways and up/down; the best
+    // few go to the last stage only.
+    let mut fine_only: Vec<RigidTransform> = fine_grid_search(&judge, options)
+        .into_iter()
+        .map(|from| {
+            let problem = context.problem(&from, final_field, final_scale);
+            let m = minimise(&problem, from, &always_free, 40);
+            stats.iterations += m.iterations;
+            m.delta
+        })
+        .collect();
     let num_stages = options.robust_scales_px.len();
     for (stage, &robust_scale_px) in options.robust_scales_px.iter().enumerate() {
         let stage_maps = if stage + 1 == num_stages {
@@ -504,15 +506,35 @@ pub fn refine(input: &RefineInput<'_>, options: &RefineOptions) -> RefineOutcome
             *candidate = m.delta;
         }
     }
+    candidates.append(&mut fine_only);
+    let judged: Vec<(RigidTransform, f64)> = candidates
+        .iter()
+        .map(|candidate| (*candidate, judge.cost(candidate)))
+        .collect();
     let mut delta = RigidTransform::IDENTITY;
     let mut best_cost = f64::INFINITY;
-    for candidate in &candidates {
-        let cost = judge.cost(candidate);
+    for &(candidate, cost) in &judged {
         if cost < best_cost {
             best_cost = cost;
-            delta = *candidate;
+            delta = candidate;
         }
     }
+    // Other minima nearly as deep as the best are poses the scene cannot tell from it: their
+    // spread about it, weighted by their likelihood relative to it, joins the scene's covariance.
+    let rivals: Vec<(Vec6, f64)> = {
+        let best = params_of(&delta);
+        judged
+            .iter()
+            .filter(|(_, cost)| cost.is_finite())
+            .map(|(candidate, cost)| {
+                let p = params_of(candidate);
+                (
+                    std::array::from_fn(|i| p[i] - best[i]),
+                    (best_cost - cost).exp(),
+                )
+            })
+            .collect()
+    };
 
     // The last stage's problem, at the pose reached: observability, refusal, held axes.
     let problem = context.problem(&delta, final_field, final_scale);
@@ -648,6 +670,13 @@ pub fn refine(input: &RefineInput<'_>, options: &RefineOptions) -> RefineOutcome
         }
         let mut c = linalg::pseudo_inverse_sym(&restricted, 1e-18);
         linalg::add_outer(&mut c, &disagreement, 1.0);
+        if options.rival_minima {
+            let total: f64 = rivals.iter().map(|r| r.1).sum();
+            for (offset, weight) in &rivals {
+                let offset: Vec6 = std::array::from_fn(|i| if free[i] { offset[i] } else { 0.0 });
+                linalg::add_outer(&mut c, &offset, weight / total);
+            }
+        }
         for i in 0..N {
             if free[i] {
                 c[i][i] += model_variance[i];
@@ -763,6 +792,96 @@ pub fn refine(input: &RefineInput<'_>, options: &RefineOptions) -> RefineOutcome
         notes,
         stats,
     }
+}
+
+/// The best rotation near the start for the intensity term alone (with the start's rotation
+/// prior): a grid of `nid_grid_half_steps` steps of `nid_grid_step_deg` each way, then a finer
+/// one around its best.
+fn nid_grid_search(
+    term: &nid::NidTerm,
+    level: &EdgeLevel,
+    options: &RefineOptions,
+    prior_sigma: &Vec6,
+) -> RigidTransform {
+    let rotation_variance = prior_sigma[0] * prior_sigma[0];
+    let objective = |delta: &RigidTransform| {
+        let w = delta.rotation_vector_rad();
+        options.nid_weight * term.value(level, delta) + 0.5 * w.length_squared() / rotation_variance
+    };
+    let mut best = RigidTransform::IDENTITY;
+    let mut best_cost = objective(&best);
+    let mut step = options.nid_grid_step_deg.to_radians();
+    let mut half_steps = options.nid_grid_half_steps;
+    for _round in 0..2 {
+        for (candidate, cost) in rotation_grid(best, step, half_steps, &objective) {
+            if cost < best_cost {
+                best_cost = cost;
+                best = candidate;
+            }
+        }
+        step /= f64::from(half_steps.max(1));
+        half_steps = 2;
+    }
+    best
+}
+
+/// For the start and each of its eight neighbours `fine_grid_translation_m` away along camera
+/// x and y, the best rotation of a grid on `judge` (the final-scale objective); the
+/// `fine_grid_keep` lowest of those.
+fn fine_grid_search(judge: &Problem<'_>, options: &RefineOptions) -> Vec<RigidTransform> {
+    if options.fine_grid_half_steps <= 0 || options.fine_grid_keep == 0 {
+        return Vec::new();
+    }
+    let d = options.fine_grid_translation_m;
+    let offsets: &[f64] = if d > 0.0 { &[-d, 0.0, d] } else { &[0.0] };
+    let mut best_per_offset: Vec<(f64, RigidTransform)> = Vec::new();
+    for &dx in offsets {
+        for &dy in offsets {
+            let centre = apply_step(&RigidTransform::IDENTITY, &[0.0, 0.0, 0.0, dx, dy, 0.0]);
+            let best = rotation_grid(
+                centre,
+                options.fine_grid_step_deg.to_radians(),
+                options.fine_grid_half_steps,
+                |delta| judge.cost(delta),
+            )
+            .min_by(|a, b| a.1.total_cmp(&b.1));
+            if let Some((pose, cost)) = best {
+                best_per_offset.push((cost, pose));
+            }
+        }
+    }
+    best_per_offset.sort_by(|a, b| a.0.total_cmp(&b.0));
+    best_per_offset
+        .into_iter()
+        .take(options.fine_grid_keep)
+        .map(|(_, pose)| pose)
+        .collect()
+}
+
+/// Every pose `centre` turned by `(i, j, k) · step` about the camera axes, `|i|, |j|, |k| ≤
+/// half_steps`, with its objective.
+fn rotation_grid<F: Fn(&RigidTransform) -> f64>(
+    centre: RigidTransform,
+    step_rad: f64,
+    half_steps: i32,
+    objective: F,
+) -> impl Iterator<Item = (RigidTransform, f64)> {
+    let range = move || -half_steps..=half_steps;
+    range()
+        .flat_map(move |i| range().flat_map(move |j| range().map(move |k| (i, j, k))))
+        .map(move |(i, j, k)| {
+            let w = [
+                f64::from(i) * step_rad,
+                f64::from(j) * step_rad,
+                f64::from(k) * step_rad,
+                0.0,
+                0.0,
+                0.0,
+            ];
+            let pose = apply_step(&centre, &w);
+            let cost = objective(&pose);
+            (pose, cost)
+        })
 }
 
 /// An edge in the start camera frame.
