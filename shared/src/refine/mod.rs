@@ -519,22 +519,10 @@ pub fn refine(input: &RefineInput<'_>, options: &RefineOptions) -> RefineOutcome
             delta = candidate;
         }
     }
-    // Other minima nearly as deep as the best are poses the scene cannot tell from it: their
-    // spread about it, weighted by their likelihood relative to it, joins the scene's covariance.
-    let rivals: Vec<(Vec6, f64)> = {
-        let best = params_of(&delta);
-        judged
-            .iter()
-            .filter(|(_, cost)| cost.is_finite())
-            .map(|(candidate, cost)| {
-                let p = params_of(candidate);
-                (
-                    std::array::from_fn(|i| p[i] - best[i]),
-                    (best_cost - cost).exp(),
-                )
-            })
-            .collect()
-    };
+    let minima: Vec<(Vec6, f64)> = judged
+        .iter()
+        .map(|(candidate, cost)| (params_of(candidate), *cost))
+        .collect();
 
     // The last stage's problem, at the pose reached: observability, refusal, held axes.
     let problem = context.problem(&delta, final_field, final_scale);
@@ -671,11 +659,7 @@ pub fn refine(input: &RefineInput<'_>, options: &RefineOptions) -> RefineOutcome
         let mut c = linalg::pseudo_inverse_sym(&restricted, 1e-18);
         linalg::add_outer(&mut c, &disagreement, 1.0);
         if options.rival_minima {
-            let total: f64 = rivals.iter().map(|r| r.1).sum();
-            for (offset, weight) in &rivals {
-                let offset: Vec6 = std::array::from_fn(|i| if free[i] { offset[i] } else { 0.0 });
-                linalg::add_outer(&mut c, &offset, weight / total);
-            }
+            c = linalg::add(&c, &rival_covariance(&minima, &free));
         }
         for i in 0..N {
             if free[i] {
@@ -792,6 +776,33 @@ pub fn refine(input: &RefineInput<'_>, options: &RefineOptions) -> RefineOutcome
         notes,
         stats,
     }
+}
+
+/// Other minima nearly as deep as the best are poses the scene cannot tell from it: the spread
+/// of all `minima` (parameters, objective) about the lowest, each weighted by its likelihood
+/// relative to it (`exp(-Δcost)`), on the free axes.
+fn rival_covariance(minima: &[(Vec6, f64)], free: &FreeMask) -> Mat6 {
+    let mut covariance = ZERO66;
+    let Some((best, best_cost)) = minima
+        .iter()
+        .filter(|m| m.1.is_finite())
+        .min_by(|a, b| a.1.total_cmp(&b.1))
+    else {
+        return covariance;
+    };
+    let weighted: Vec<(Vec6, f64)> = minima
+        .iter()
+        .filter(|m| m.1.is_finite())
+        .map(|(p, cost)| {
+            let offset = std::array::from_fn(|i| if free[i] { p[i] - best[i] } else { 0.0 });
+            (offset, (best_cost - cost).exp())
+        })
+        .collect();
+    let total: f64 = weighted.iter().map(|w| w.1).sum();
+    for (offset, weight) in &weighted {
+        linalg::add_outer(&mut covariance, offset, weight / total);
+    }
+    covariance
 }
 
 /// The best rotation near the start for the intensity term alone (with the start's rotation

@@ -148,3 +148,29 @@ fn a_scene_without_structure_refuses_and_returns_the_start() {
     assert!(outcome.uncertainty.rotation_deg >= 1.0);
     assert!(outcome.uncertainty.translation_m >= 0.1);
 }
+
+#[test]
+fn rival_minima_widen_the_covariance_by_their_likelihood() {
+    use super::rival_covariance;
+    let all_free = [true; 6];
+    let best = ([0.0, 0.0, 0.0, 0.0, 0.0, 0.0], 100.0);
+    let rival = ([0.01, 0.0, 0.0, 0.05, 0.0, 0.0], 100.0);
+    // An equally deep rival: best and rival weigh ½ each, so ½ · d dᵀ.
+    let c = rival_covariance(&[best, rival], &all_free);
+    assert!((c[0][0] - 0.5 * 0.01 * 0.01).abs() < 1e-15, "{c:?}");
+    assert!((c[0][3] - 0.5 * 0.01 * 0.05).abs() < 1e-15, "{c:?}");
+    assert!((c[3][3] - 0.5 * 0.05 * 0.05).abs() < 1e-15, "{c:?}");
+    // A rival 10 units higher is e⁻¹⁰ as likely and hardly counts; a non-finite one not at all.
+    let far = ([0.01, 0.0, 0.0, 0.05, 0.0, 0.0], 110.0);
+    let broken = ([1.0, 1.0, 1.0, 1.0, 1.0, 1.0], f64::NAN);
+    let c = rival_covariance(&[best, far, broken], &all_free);
+    let expected = (-10.0_f64).exp() / (1.0 + (-10.0_f64).exp()) * 0.01 * 0.01;
+    assert!((c[0][0] - expected).abs() < 1e-18, "{c:?}");
+    // Held axes get nothing; the spread is measured about the lowest, whichever comes first.
+    let mut held = all_free;
+    held[3] = false;
+    let c = rival_covariance(&[rival, best], &held);
+    assert_eq!(c[3][3], 0.0);
+    assert_eq!(c[0][3], 0.0);
+    assert!((c[0][0] - 0.5 * 0.01 * 0.01).abs() < 1e-15);
+}
