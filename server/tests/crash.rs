@@ -20,7 +20,7 @@ mod common;
 
 use std::collections::{BTreeMap, BTreeSet};
 use std::path::Path;
-use std::time::{Duration, Instant};
+use std::time::{Duration, Instant, SystemTime};
 
 use anyhow::{Context as _, bail, ensure};
 use common::child::{ChildServer, next_json, raw_pool, send_json, token, upload};
@@ -156,6 +156,7 @@ async fn uploads_survive_sigkill(db: &TestDb) -> anyhow::Result<()> {
         drop(server);
 
         // The restart sweeps what the kill left (no age limit here: nothing else is uploading).
+        let restarted_at = SystemTime::now();
         let server = ChildServer::start(
             &db.url,
             &blobs,
@@ -273,7 +274,17 @@ async fn uploads_survive_sigkill(db: &TestDb) -> anyhow::Result<()> {
             "GET /jobs lists other jobs than the committed scans have"
         );
         let files = files_below(&blobs);
-        let staging = files.iter().filter(|f| f.starts_with(".staging")).count();
+        // Staged files from before the restart are the kill's leftovers; younger ones are the
+        // new server's own writes in flight (its workers resume meshing and store blobs).
+        let staging = files
+            .iter()
+            .filter(|f| f.starts_with(".staging"))
+            .filter(|f| {
+                std::fs::metadata(blobs.join(f))
+                    .and_then(|m| m.modified())
+                    .is_ok_and(|modified| modified < restarted_at)
+            })
+            .count();
         let orphans = files
             .iter()
             .filter(|f| f.starts_with("scans/") && !blob_keys.contains(*f))
