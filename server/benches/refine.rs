@@ -61,6 +61,7 @@ fn refinement(c: &mut Criterion) {
                     camera: &camera.model,
                     start,
                     anchors: &[],
+                    hand_aligned: None,
                 }),
                 &options,
             )

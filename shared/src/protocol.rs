@@ -303,6 +303,8 @@ pub const MAX_ANCHORS: usize = 64;
 struct Content {
     camera_from_lidar: PoseMatrix,
     anchors: Vec<Anchor>,
+    /// The pose of the last state without anchors (see [`SessionModel::hand_aligned`]).
+    hand_aligned: PoseMatrix,
 }
 
 /// A session's state machine: applies edits (with undo and redo) exactly the same way on the
@@ -322,6 +324,7 @@ impl SessionModel {
             current: Content {
                 camera_from_lidar: initial,
                 anchors: Vec::new(),
+                hand_aligned: initial,
             },
             undo_stack: Vec::new(),
             redo_stack: Vec::new(),
@@ -337,6 +340,16 @@ impl SessionModel {
     /// The current anchors.
     pub fn anchors(&self) -> &[Anchor] {
         &self.current.anchors
+    }
+
+    /// The pose the person aligned by hand before pinning the current anchors: the pose of the
+    /// latest state without anchors (the current pose while there are none). The anchors move
+    /// the pose to fit their picks exactly, which along the directions a few noisy picks barely
+    /// pin can be further from the truth than the hand had it; the refinement centres its prior
+    /// here so that this knowledge is not lost. A model built [`Self::from_snapshot`] does not
+    /// know it and gives the current pose.
+    pub fn hand_aligned(&self) -> PoseMatrix {
+        self.current.hand_aligned
     }
 
     /// The last applied `seq`.
@@ -413,6 +426,9 @@ impl SessionModel {
                 next.anchors.remove(i);
             }
         }
+        if next.anchors.is_empty() {
+            next.hand_aligned = next.camera_from_lidar;
+        }
         self.undo_stack
             .push(std::mem::replace(&mut self.current, next));
         self.redo_stack.clear();
@@ -427,6 +443,7 @@ impl SessionModel {
             current: Content {
                 camera_from_lidar: snapshot.camera_from_lidar,
                 anchors: snapshot.anchors.clone(),
+                hand_aligned: snapshot.camera_from_lidar,
             },
             undo_stack: Vec::new(),
             redo_stack: Vec::new(),
@@ -546,6 +563,41 @@ mod tests {
             model.camera_from_lidar().transform().translation_m.x,
             0.0,
             "undo stops at the initial pose"
+        );
+    }
+
+    #[test]
+    fn hand_aligned_is_the_pose_before_the_anchors() {
+        let set = |x: f64| Edit::SetPose {
+            camera_from_lidar: pose(x),
+        };
+        let hand_x = |m: &SessionModel| m.hand_aligned().transform().translation_m.x;
+        let mut model = SessionModel::new(pose(0.0));
+        assert_eq!(hand_x(&model), 0.0);
+        model.apply(1, &set(1.0)).unwrap();
+        assert_eq!(hand_x(&model), 1.0, "without anchors it follows the pose");
+        model.apply(2, &Edit::AddAnchor(anchor("a", 10.0))).unwrap();
+        model.apply(3, &set(2.0)).unwrap();
+        model.apply(4, &Edit::AddAnchor(anchor("b", 20.0))).unwrap();
+        model.apply(5, &set(3.0)).unwrap();
+        assert_eq!(hand_x(&model), 1.0, "pinned poses do not move it");
+        model.apply(6, &Edit::Undo {}).unwrap();
+        model.apply(7, &Edit::Undo {}).unwrap();
+        model.apply(8, &Edit::Undo {}).unwrap();
+        model.apply(9, &Edit::Undo {}).unwrap();
+        assert_eq!(hand_x(&model), 1.0);
+        model.apply(10, &Edit::Undo {}).unwrap();
+        assert_eq!(hand_x(&model), 0.0, "undo restores it");
+        model.apply(11, &Edit::Redo {}).unwrap();
+        model.apply(12, &Edit::Redo {}).unwrap();
+        model.apply(13, &set(4.0)).unwrap();
+        model
+            .apply(14, &Edit::RemoveAnchor { id: "a".to_owned() })
+            .unwrap();
+        assert_eq!(
+            hand_x(&model),
+            4.0,
+            "removing the last anchor makes the pose hand-aligned again"
         );
     }
 

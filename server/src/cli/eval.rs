@@ -21,7 +21,7 @@ use xrcal_shared::eval::{
     simulate_session,
 };
 use xrcal_shared::pose::RigidTransform;
-use xrcal_shared::protocol::{Anchor, Uncertainty};
+use xrcal_shared::protocol::Uncertainty;
 use xrcal_shared::refine::{RefineInput, RefineOptions, refine};
 use xrcal_shared::scan::Scan;
 
@@ -248,13 +248,13 @@ fn run_job(
     let (camera_index, truth) = case.cameras[job.camera_slot];
     let camera = &case.scan.cameras[camera_index];
     let seed = run_seed(job.seed, job.case_index, job.camera_slot);
-    let (manual, anchors): (RigidTransform, Vec<Anchor>) = match (model, &job.candidates) {
+    let (manual, anchors, hand_aligned) = match (model, &job.candidates) {
         (Some(model), Some(candidates)) => {
             let (person, manual) =
                 simulate_session(candidates, &truth, model, seed, |asked, anchors| {
                     xrcal_shared::anchors::solve(asked, anchors, &camera.model).camera_from_lidar
                 });
-            (manual, person.anchors)
+            (manual, person.anchors, Some(person.hand_aligned))
         }
         _ => (
             perturbed_start(
@@ -264,6 +264,7 @@ fn run_job(
                 seed,
             ),
             Vec::new(),
+            None,
         ),
     };
     let options = RefineOptions {
@@ -278,6 +279,7 @@ fn run_job(
             camera: &camera.model,
             start: manual,
             anchors: &anchors,
+            hand_aligned,
         },
         &options,
     );

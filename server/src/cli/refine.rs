@@ -58,6 +58,7 @@ pub(crate) fn run(args: &RefineArgs) -> Result<(), Failure> {
             camera: &camera.model,
             start,
             anchors: &anchors,
+            hand_aligned: None,
         },
         &options,
     );

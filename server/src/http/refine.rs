@@ -44,6 +44,7 @@ pub async fn refine(
     let request = RefineRequest {
         start: model.camera_from_lidar(),
         anchors: model.anchors().to_vec(),
+        hand_aligned: Some(model.hand_aligned()),
     };
     let refine_id = format!("ref_{}", random_text(20)?);
     state

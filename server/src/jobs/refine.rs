@@ -19,6 +19,10 @@ pub struct RefineRequest {
     pub start: PoseMatrix,
     /// The person's anchors (a prior the result must respect).
     pub anchors: Vec<Anchor>,
+    /// The pose the person aligned by hand before pinning the anchors (absent in requests
+    /// queued before it was recorded).
+    #[serde(default)]
+    pub hand_aligned: Option<PoseMatrix>,
 }
 
 /// Refines the request `item.subject` (a `refine_id`).
@@ -77,6 +81,7 @@ pub async fn run(state: &AppState, item: &WorkItem) -> Result<(), WorkError> {
                 camera: &camera.model,
                 start: request.start.transform(),
                 anchors: &request.anchors,
+                hand_aligned: request.hand_aligned.map(|p| p.transform()),
             },
             &RefineOptions::default(),
         );

@@ -35,8 +35,10 @@
 //! edges), plus the disagreement between the edges alone and the intensity term alone (where they
 //! disagree, at least one is biased), plus the spread of the other minima the search found,
 //! each weighted by its likelihood relative to the best ([`RefineOptions::rival_minima`]). That
-//! estimate is fused with what the person gave (anchors
-//! and the start prior), and the held axes feed their start uncertainty into the free ones. The
+//! estimate is fused with what the person gave (anchors, and the start prior, centred at the
+//! pose the person aligned by hand before pinning when it is known:
+//! [`RefineInput::hand_aligned`]); held axes stay at the person's estimate and feed its
+//! uncertainty into the free ones. The
 //! reported [`Uncertainty`] is the radius that holds the rotation (degrees) and the translation
 //! (metres) error with probability [`RefineOptions::confidence`] under the resulting covariance;
 //! the per-axis standard deviations are in [`RefineOutcome::axes`].
@@ -85,6 +87,11 @@ pub struct RefineInput<'a> {
     pub start: RigidTransform,
     /// The anchors the person pinned (may be empty).
     pub anchors: &'a [Anchor],
+    /// The pose the person aligned by hand before pinning the anchors, when known
+    /// ([`crate::protocol::SessionModel::hand_aligned`]): the person's prior is centred there
+    /// rather than at the start, the start having moved to fit a few noisy picks exactly.
+    /// Ignored (with a note) when it lies beyond the search bound from the start.
+    pub hand_aligned: Option<RigidTransform>,
 }
 
 /// How a projected lidar edge is compared with the image's edges.
@@ -307,7 +314,8 @@ pub struct RefineOutcome {
     pub initial: RigidTransform,
     /// The objective at the start.
     pub cost_initial: f64,
-    /// The objective at the result.
+    /// The objective at the result (above [`Self::cost_initial`] where the person's
+    /// hand-aligned pose outweighs the scene).
     pub cost_final: f64,
     /// Radii holding the error with probability [`RefineOptions::confidence`].
     pub uncertainty: Uncertainty,
@@ -442,6 +450,15 @@ pub fn refine(input: &RefineInput<'_>, options: &RefineOptions) -> RefineOutcome
         None => EdgeField::Lines(&level),
     };
     let judge = context.problem(&RigidTransform::IDENTITY, final_field, final_scale);
+    let mut notes = Vec::new();
+    let person = person_estimate(
+        &judge.anchor_information(&RigidTransform::IDENTITY),
+        &input.start,
+        input.hand_aligned,
+        options,
+        &prior_sigma,
+        &mut notes,
+    );
     if judge.samples.len() < options.min_edges_in_view {
         stats.edges_in_view = judge.samples.len();
         return refusal(
@@ -554,7 +571,6 @@ pub fn refine(input: &RefineInput<'_>, options: &RefineOptions) -> RefineOutcome
             report.is_constrained = scene.is_constrained[report.axis as usize];
         }
     };
-    let mut notes = Vec::new();
     let unconstrained_rotations: Vec<String> = Axis::ALL[..3]
         .iter()
         .filter(|a| !scene.is_constrained[**a as usize])
@@ -601,19 +617,15 @@ pub fn refine(input: &RefineInput<'_>, options: &RefineOptions) -> RefineOutcome
         ));
     }
 
-    // Re-solve with the held axes at the start.
+    // Re-solve with the held axes where the person put them.
     if free != always_free || !held.is_empty() {
         let mut params = params_of(&delta);
         for i in 0..N {
             if !free[i] {
-                params[i] = 0.0;
+                params[i] = person.params[i];
             }
         }
-        let from = RigidTransform::from_rotation_vector(
-            DVec3::new(params[0], params[1], params[2]),
-            DVec3::new(params[3], params[4], params[5]),
-        );
-        let m = minimise(&problem, from, &free, 40);
+        let m = minimise(&problem, pose_of(&params), &free, 40);
         stats.iterations += m.iterations;
         delta = m.delta;
     }
@@ -679,32 +691,36 @@ pub fn refine(input: &RefineInput<'_>, options: &RefineOptions) -> RefineOutcome
             }
         }
     }
-    let mut person_information = problem.anchor_information(&RigidTransform::IDENTITY);
-    for i in 0..N {
-        person_information[i][i] += 1.0 / (prior_sigma[i] * prior_sigma[i]);
-    }
+    let scene_delta = delta;
     let scene_params = params_of(&delta);
-    let posterior = linalg::add(&fused_scene_information, &person_information);
+    let posterior = linalg::add(&fused_scene_information, &person.information);
     let fused_params = {
-        // Solve on the free axes only (the held ones stay at the start).
+        // Solve on the free axes, the held ones staying at the person's estimate.
         let mut a = posterior;
         let mut b = linalg::mul_vec(&fused_scene_information, &scene_params);
-        for i in 0..N {
-            if !free[i] {
-                for j in 0..N {
-                    a[i][j] = 0.0;
-                    a[j][i] = 0.0;
+        linalg::add_scaled(
+            &mut b,
+            &linalg::mul_vec(&person.information, &person.params),
+            1.0,
+        );
+        for h in 0..N {
+            if !free[h] {
+                for i in 0..N {
+                    b[i] -= posterior[i][h] * person.params[h];
+                    a[i][h] = 0.0;
+                    a[h][i] = 0.0;
                 }
-                a[i][i] = 1.0;
-                b[i] = 0.0;
+                a[h][h] = 1.0;
+            }
+        }
+        for h in 0..N {
+            if !free[h] {
+                b[h] = person.params[h];
             }
         }
         linalg::solve_spd(&a, &b).unwrap_or(scene_params)
     };
-    delta = RigidTransform::from_rotation_vector(
-        DVec3::new(fused_params[0], fused_params[1], fused_params[2]),
-        DVec3::new(fused_params[3], fused_params[4], fused_params[5]),
-    );
+    delta = pose_of(&fused_params);
     stats.scene_trust = {
         let (a, _) = params_of(&delta)
             .iter()
@@ -733,17 +749,29 @@ pub fn refine(input: &RefineInput<'_>, options: &RefineOptions) -> RefineOutcome
         scene_axes(&mut outcome);
         return outcome;
     }
-    // Positive test, so that a NaN cost counts as no improvement.
-    let has_improved = cost_final < cost_initial;
+    // Whether the scene found anything better than the start; positive tests, so that a NaN
+    // cost counts as no improvement. The fused pose itself may cost more than the start when
+    // the person's estimate (the hand-aligned pose) outweighs the scene.
+    let has_improved = problem.cost(&scene_delta) < cost_initial && cost_final.is_finite();
     if !has_improved {
-        notes.push("the cost did not improve: returning the start".to_owned());
-        delta = RigidTransform::IDENTITY;
-        cost_final = cost_initial;
+        delta = pose_of(&person.params);
+        cost_final = problem.cost(&delta);
+        if cost_final.is_finite() && person.params != [0.0; N] {
+            notes.push(
+                "the cost did not improve: returning the person's estimate (the start, moved \
+                 towards the hand-aligned pose)"
+                    .to_owned(),
+            );
+        } else {
+            notes.push("the cost did not improve: returning the start".to_owned());
+            delta = RigidTransform::IDENTITY;
+            cost_final = cost_initial;
+        }
     }
 
     // Covariance: the posterior information on the free axes and what the held axes (with the
     // start's uncertainty) feed into them.
-    let covariance = held_axes_covariance(&posterior, &free, &prior_sigma);
+    let covariance = held_axes_covariance(&posterior, &free, &person.held_sigma);
     let camera_from_lidar = delta.compose(&start);
     let axes = Axis::ALL
         .iter()
@@ -776,6 +804,77 @@ pub fn refine(input: &RefineInput<'_>, options: &RefineOptions) -> RefineOutcome
         notes,
         stats,
     }
+}
+
+/// The step with parameters `params` (rotation vector, translation).
+fn pose_of(params: &Vec6) -> RigidTransform {
+    RigidTransform::from_rotation_vector(
+        DVec3::new(params[0], params[1], params[2]),
+        DVec3::new(params[3], params[4], params[5]),
+    )
+}
+
+/// What the person gave, as a Gaussian over the step from the start.
+struct PersonEstimate {
+    /// The most likely step.
+    params: Vec6,
+    /// Its information: the anchors' and the prior's.
+    information: Mat6,
+    /// Standard deviation of an axis held at `params`.
+    held_sigma: Vec6,
+}
+
+/// The person's estimate: the anchors (met at the start, so their linearised term, of
+/// information `anchor_information`, is centred there) and the start prior, centred at the
+/// hand-aligned pose when one is given (the most likely step is then where the two balance).
+/// A hand-aligned pose beyond the search bound from the start means that the hand and the
+/// anchors disagree far more than either is uncertain: the prior stays at the start and the
+/// disagreement joins the person's covariance, so that the uncertainty says so.
+fn person_estimate(
+    anchor_information: &Mat6,
+    start: &RigidTransform,
+    hand_aligned: Option<RigidTransform>,
+    options: &RefineOptions,
+    prior_sigma: &Vec6,
+    notes: &mut Vec<String>,
+) -> PersonEstimate {
+    let prior_information: Vec6 = std::array::from_fn(|i| 1.0 / (prior_sigma[i] * prior_sigma[i]));
+    let mut information = *anchor_information;
+    for i in 0..N {
+        information[i][i] += prior_information[i];
+    }
+    let at_start = |information: Mat6, held_sigma: Vec6| PersonEstimate {
+        params: [0.0; N],
+        information,
+        held_sigma,
+    };
+    let Some(hand) = hand_aligned else {
+        return at_start(information, *prior_sigma);
+    };
+    let step = hand.compose(&start.inverse());
+    let (angle_rad, distance_m) = (step.rotation_angle_rad(), step.translation_m.length());
+    let offset = params_of(&step);
+    if angle_rad <= options.max_rotation_deg.to_radians() && distance_m <= options.max_translation_m
+    {
+        let pulled: Vec6 = std::array::from_fn(|i| prior_information[i] * offset[i]);
+        let params = linalg::solve_spd(&information, &pulled).unwrap_or([0.0; N]);
+        return PersonEstimate {
+            params,
+            information,
+            held_sigma: *prior_sigma,
+        };
+    }
+    notes.push(format!(
+        "the hand-aligned pose is {:.2}° and {:.3} m from the start (beyond the search bound): \
+         the anchors and the hand disagree, the prior stays at the start and the uncertainty \
+         includes the difference",
+        angle_rad.to_degrees(),
+        distance_m
+    ));
+    let mut covariance = linalg::pseudo_inverse_sym(&information, 1e-30);
+    linalg::add_outer(&mut covariance, &offset, 1.0);
+    let held_sigma = std::array::from_fn(|i| prior_sigma[i].hypot(offset[i]));
+    at_start(linalg::pseudo_inverse_sym(&covariance, 1e-30), held_sigma)
 }
 
 /// Other minima nearly as deep as the best are poses the scene cannot tell from it: the spread

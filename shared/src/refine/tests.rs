@@ -28,6 +28,7 @@ fn refine_from(synthetic: &SyntheticScan, start: RigidTransform) -> RefineOutcom
             camera: &camera.model,
             start,
             anchors: &[],
+            hand_aligned: None,
         },
         &RefineOptions::default(),
     )
@@ -136,6 +137,7 @@ fn a_scene_without_structure_refuses_and_returns_the_start() {
             camera: &camera,
             start,
             anchors: &[],
+            hand_aligned: None,
         },
         &RefineOptions::default(),
     );
@@ -173,4 +175,84 @@ fn rival_minima_widen_the_covariance_by_their_likelihood() {
     assert_eq!(c[3][3], 0.0);
     assert_eq!(c[0][3], 0.0);
     assert!((c[0][0] - 0.5 * 0.01 * 0.01).abs() < 1e-15);
+}
+
+#[test]
+fn the_persons_estimate_leans_towards_the_hand_as_far_as_the_anchors_leave_it() {
+    use super::{N, person_estimate, solver::params_of};
+    let options = RefineOptions::default();
+    let prior_sigma = [0.01, 0.01, 0.01, 0.1, 0.1, 0.1];
+    let start = RigidTransform::from_rotation_vector(DVec3::new(0.1, 0.2, 0.3), DVec3::ONE);
+    let offset = RigidTransform::from_rotation_vector(
+        DVec3::new(0.002, -0.001, 0.0),
+        DVec3::new(0.05, 0.0, -0.02),
+    );
+    let hand = offset.compose(&start);
+    let wanted = params_of(&offset);
+    let mut notes = Vec::new();
+
+    let no_anchors = [[0.0; N]; N];
+    let none = person_estimate(
+        &no_anchors,
+        &start,
+        None,
+        &options,
+        &prior_sigma,
+        &mut notes,
+    );
+    assert_eq!(
+        none.params, [0.0; N],
+        "without a hand pose it stays at the start"
+    );
+
+    let free = person_estimate(
+        &no_anchors,
+        &start,
+        Some(hand),
+        &options,
+        &prior_sigma,
+        &mut notes,
+    );
+    for i in 0..N {
+        assert!(
+            (free.params[i] - wanted[i]).abs() < 1e-12,
+            "no anchors: all the way, axis {i}"
+        );
+    }
+
+    // Anchors as sure of tx as the prior: half-way along tx, all the way elsewhere.
+    let mut anchors = [[0.0; N]; N];
+    anchors[3][3] = 1.0 / (0.1 * 0.1);
+    let half = person_estimate(
+        &anchors,
+        &start,
+        Some(hand),
+        &options,
+        &prior_sigma,
+        &mut notes,
+    );
+    assert!(
+        (half.params[3] - wanted[3] / 2.0).abs() < 1e-12,
+        "{:?}",
+        half.params
+    );
+    assert!((half.params[5] - wanted[5]).abs() < 1e-12);
+    assert!(notes.is_empty());
+
+    // A hand pose a metre away: the two disagree; the prior stays at the start and the
+    // disagreement widens the person's uncertainty along it.
+    let far = RigidTransform::from_rotation_vector(DVec3::ZERO, DVec3::new(1.0, 0.0, 0.0))
+        .compose(&start);
+    let wide = person_estimate(
+        &anchors,
+        &start,
+        Some(far),
+        &options,
+        &prior_sigma,
+        &mut notes,
+    );
+    assert_eq!(wide.params, [0.0; N]);
+    assert_eq!(notes.len(), 1, "{notes:?}");
+    assert!(wide.information[3][3] < 1.0, "{}", wide.information[3][3]);
+    assert!(wide.held_sigma[3] > 1.0 && (wide.held_sigma[4] - 0.1).abs() < 1e-12);
 }
