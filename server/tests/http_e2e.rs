@@ -371,16 +371,39 @@ async fn refinement_reaches_the_session_as_a_proposal(db: &TestDb) -> anyhow::Re
         .send(json!({"seq": 1, "edit": {"set_pose": {"camera_from_lidar": start}}}))
         .await;
     assert_eq!(session.next().await, json!({"ack": 1}));
+    // A pin, then the pose it gives: the refinement starts there and keeps the pose aligned by
+    // hand before the pin as the centre of its prior.
+    let pinned = shifted_pose(&start, 0.01);
+    session
+        .send(json!({"seq": 2, "edit": {"add_anchor": {
+            "id": "a1", "point_in_lidar": [12.0, 0.5, 0.3], "pixel": [480.0, 240.0]}}}))
+        .await;
+    assert_eq!(session.next().await, json!({"ack": 2}));
+    session
+        .send(json!({"seq": 3, "edit": {"set_pose": {"camera_from_lidar": pinned}}}))
+        .await;
+    assert_eq!(session.next().await, json!({"ack": 3}));
 
     let (status, queued) = server
         .post(&refine_path, Some(&alice), "application/json", vec![])
         .await;
     assert_eq!(status, 202, "{queued}");
     assert_eq!(
-        queued["initial"], start,
+        queued["initial"], pinned,
         "it starts from the session's pose"
     );
     let refine_id = queued["refine_id"].as_str().unwrap().to_owned();
+    let request: Value = serde_json::from_str(
+        &server
+            .state
+            .store
+            .get_refinement(&refine_id)
+            .await?
+            .expect("the refinement is stored")
+            .request_json,
+    )?;
+    assert_eq!(request["hand_aligned"], start, "{request}");
+    assert_eq!(request["anchors"][0]["id"], "a1", "{request}");
 
     let frame = loop {
         let frame = session.next().await;
@@ -390,7 +413,7 @@ async fn refinement_reaches_the_session_as_a_proposal(db: &TestDb) -> anyhow::Re
     };
     let proposal = &frame["proposal"];
     assert_eq!(proposal["refine_id"], refine_id.as_str(), "{frame}");
-    assert_eq!(proposal["initial"], start);
+    assert_eq!(proposal["initial"], pinned);
     for field in ["cost_initial", "cost_final"] {
         assert!(
             proposal[field].as_f64().is_some_and(f64::is_finite),
@@ -409,18 +432,18 @@ async fn refinement_reaches_the_session_as_a_proposal(db: &TestDb) -> anyhow::Re
     );
     let proposed = proposal["camera_from_lidar"].clone();
     if proposal.get("refused").is_some() {
-        assert_eq!(proposed, start, "a refusal proposes the start: {frame}");
+        assert_eq!(proposed, pinned, "a refusal proposes the start: {frame}");
     }
 
     // Accepting is a pose edit; submit delivers exactly it.
     session
-        .send(json!({"seq": 2, "edit": {"set_pose": {"camera_from_lidar": proposed}}}))
+        .send(json!({"seq": 4, "edit": {"set_pose": {"camera_from_lidar": proposed}}}))
         .await;
-    assert_eq!(session.next().await, json!({"ack": 2}));
+    assert_eq!(session.next().await, json!({"ack": 4}));
     session.close().await;
     // A reconnect does not offer the proposal again: it was answered by an edit.
     let mut session = server.session(&job_id, &alice).await;
-    assert_eq!(session.next().await["state"]["last_seq"], 2);
+    assert_eq!(session.next().await["state"]["last_seq"], 4);
     if let Ok(frame) = tokio::time::timeout(Duration::from_millis(1500), session.next()).await {
         panic!("an answered proposal was offered again: {frame}");
     }

@@ -88,7 +88,13 @@ pub async fn run(state: &AppState, item: &WorkItem) -> Result<(), WorkError> {
         Ok(Proposal {
             refine_id: id,
             initial: request.start,
-            camera_from_lidar: PoseMatrix::from(outcome.camera_from_lidar),
+            // A refusal returns the start: exactly the matrix asked about, not its round trip
+            // through a quaternion.
+            camera_from_lidar: if outcome.refused.is_some() {
+                request.start
+            } else {
+                PoseMatrix::from(outcome.camera_from_lidar)
+            },
             cost_initial: outcome.cost_initial,
             cost_final: outcome.cost_final,
             uncertainty: outcome.uncertainty,

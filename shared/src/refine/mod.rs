@@ -314,8 +314,8 @@ pub struct RefineOutcome {
     pub initial: RigidTransform,
     /// The objective at the start.
     pub cost_initial: f64,
-    /// The objective at the result (above [`Self::cost_initial`] where the person's
-    /// hand-aligned pose outweighs the scene).
+    /// The objective at the result (it may exceed [`Self::cost_initial`] when the result leans
+    /// towards the person's hand-aligned pose).
     pub cost_final: f64,
     /// Radii holding the error with probability [`RefineOptions::confidence`].
     pub uncertainty: Uncertainty,
@@ -691,7 +691,6 @@ pub fn refine(input: &RefineInput<'_>, options: &RefineOptions) -> RefineOutcome
             }
         }
     }
-    let scene_delta = delta;
     let scene_params = params_of(&delta);
     let posterior = linalg::add(&fused_scene_information, &person.information);
     let fused_params = {
@@ -749,19 +748,21 @@ pub fn refine(input: &RefineInput<'_>, options: &RefineOptions) -> RefineOutcome
         scene_axes(&mut outcome);
         return outcome;
     }
-    // Whether the scene found anything better than the start; positive tests, so that a NaN
-    // cost counts as no improvement. The fused pose itself may cost more than the start when
-    // the person's estimate (the hand-aligned pose) outweighs the scene.
-    let has_improved = problem.cost(&scene_delta) < cost_initial && cost_final.is_finite();
-    if !has_improved {
-        delta = pose_of(&person.params);
-        cost_final = problem.cost(&delta);
-        if cost_final.is_finite() && person.params != [0.0; N] {
+    // The scene must improve on what the person gave alone (the start, or the start moved
+    // towards the hand-aligned pose), in the objective; positive test, so that a NaN cost
+    // counts as no improvement.
+    let person_delta = pose_of(&person.params);
+    let person_cost = problem.cost(&person_delta);
+    let has_improved = cost_final < person_cost || !person_cost.is_finite();
+    if !(has_improved && cost_final.is_finite()) {
+        if person_cost.is_finite() && person.params != [0.0; N] {
             notes.push(
                 "the cost did not improve: returning the person's estimate (the start, moved \
                  towards the hand-aligned pose)"
                     .to_owned(),
             );
+            delta = person_delta;
+            cost_final = person_cost;
         } else {
             notes.push("the cost did not improve: returning the start".to_owned());
             delta = RigidTransform::IDENTITY;
