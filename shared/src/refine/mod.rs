@@ -772,7 +772,10 @@ pub fn refine(input: &RefineInput<'_>, options: &RefineOptions) -> RefineOutcome
 
     // Covariance: the posterior information on the free axes and what the held axes (with the
     // start's uncertainty) feed into them.
-    let covariance = held_axes_covariance(&posterior, &free, &person.held_sigma);
+    let mut covariance = held_axes_covariance(&posterior, &free, &prior_sigma);
+    if let Some(offset) = &person.unresolved {
+        linalg::add_outer(&mut covariance, offset, 1.0);
+    }
     let camera_from_lidar = delta.compose(&start);
     let axes = Axis::ALL
         .iter()
@@ -821,8 +824,10 @@ struct PersonEstimate {
     params: Vec6,
     /// Its information: the anchors' and the prior's.
     information: Mat6,
-    /// Standard deviation of an axis held at `params`.
-    held_sigma: Vec6,
+    /// Where the hand and the anchors disagree beyond the search bound: the difference, which
+    /// the scene (searched only near the start) cannot resolve and the result's covariance
+    /// keeps whole.
+    unresolved: Option<Vec6>,
 }
 
 /// The person's estimate: the anchors (met at the start, so their linearised term, of
@@ -830,7 +835,7 @@ struct PersonEstimate {
 /// hand-aligned pose when one is given (the most likely step is then where the two balance).
 /// A hand-aligned pose beyond the search bound from the start means that the hand and the
 /// anchors disagree far more than either is uncertain: the prior stays at the start and the
-/// disagreement joins the person's covariance, so that the uncertainty says so.
+/// disagreement joins the person's covariance and, whole, the result's.
 fn person_estimate(
     anchor_information: &Mat6,
     start: &RigidTransform,
@@ -844,13 +849,12 @@ fn person_estimate(
     for i in 0..N {
         information[i][i] += prior_information[i];
     }
-    let at_start = |information: Mat6, held_sigma: Vec6| PersonEstimate {
-        params: [0.0; N],
-        information,
-        held_sigma,
-    };
     let Some(hand) = hand_aligned else {
-        return at_start(information, *prior_sigma);
+        return PersonEstimate {
+            params: [0.0; N],
+            information,
+            unresolved: None,
+        };
     };
     let step = hand.compose(&start.inverse());
     let (angle_rad, distance_m) = (step.rotation_angle_rad(), step.translation_m.length());
@@ -862,7 +866,7 @@ fn person_estimate(
         return PersonEstimate {
             params,
             information,
-            held_sigma: *prior_sigma,
+            unresolved: None,
         };
     }
     notes.push(format!(
@@ -874,8 +878,11 @@ fn person_estimate(
     ));
     let mut covariance = linalg::pseudo_inverse_sym(&information, 1e-30);
     linalg::add_outer(&mut covariance, &offset, 1.0);
-    let held_sigma = std::array::from_fn(|i| prior_sigma[i].hypot(offset[i]));
-    at_start(linalg::pseudo_inverse_sym(&covariance, 1e-30), held_sigma)
+    PersonEstimate {
+        params: [0.0; N],
+        information: linalg::pseudo_inverse_sym(&covariance, 1e-30),
+        unresolved: Some(offset),
+    }
 }
 
 /// Other minima nearly as deep as the best are poses the scene cannot tell from it: the spread

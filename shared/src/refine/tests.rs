@@ -254,5 +254,10 @@ fn the_persons_estimate_leans_towards_the_hand_as_far_as_the_anchors_leave_it() 
     assert_eq!(wide.params, [0.0; N]);
     assert_eq!(notes.len(), 1, "{notes:?}");
     assert!(wide.information[3][3] < 1.0, "{}", wide.information[3][3]);
-    assert!(wide.held_sigma[3] > 1.0 && (wide.held_sigma[4] - 0.1).abs() < 1e-12);
+    let unresolved = wide.unresolved.expect("the difference is kept");
+    for (i, value) in unresolved.iter().enumerate() {
+        let wanted = if i == 3 { 1.0 } else { 0.0 };
+        assert!((value - wanted).abs() < 1e-12, "{unresolved:?}");
+    }
+    assert_eq!(half.unresolved, None);
 }
