@@ -88,9 +88,9 @@ pub async fn run(state: &AppState, item: &WorkItem) -> Result<(), WorkError> {
         Ok(Proposal {
             refine_id: id,
             initial: request.start,
-            // A refusal returns the start: exactly the matrix asked about, not its round trip
-            // through a quaternion.
-            camera_from_lidar: if outcome.refused.is_some() {
+            // Where refinement returns the start (a refusal, no improvement), the proposal is
+            // exactly the matrix asked about, not its round trip through a quaternion.
+            camera_from_lidar: if outcome.camera_from_lidar == request.start.transform() {
                 request.start
             } else {
                 PoseMatrix::from(outcome.camera_from_lidar)

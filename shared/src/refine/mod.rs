@@ -72,6 +72,7 @@ use crate::scan::{PointCloud, RgbImage};
 use image::{EdgeLevel, SoftEdgeMaps, channel_of_normal, edge_level};
 use solver::{
     AnchorTerm, EdgeField, EdgeSample, FreeMask, NidPart, Problem, apply_step, minimise, params_of,
+    pose_of,
 };
 
 /// What to refine.
@@ -776,7 +777,12 @@ pub fn refine(input: &RefineInput<'_>, options: &RefineOptions) -> RefineOutcome
     if let Some(offset) = &person.unresolved {
         linalg::add_outer(&mut covariance, offset, 1.0);
     }
-    let camera_from_lidar = delta.compose(&start);
+    // The start itself when it is returned (composing with the identity would round it).
+    let camera_from_lidar = if delta == RigidTransform::IDENTITY {
+        start
+    } else {
+        delta.compose(&start)
+    };
     let axes = Axis::ALL
         .iter()
         .map(|&axis| {
@@ -808,14 +814,6 @@ pub fn refine(input: &RefineInput<'_>, options: &RefineOptions) -> RefineOutcome
         notes,
         stats,
     }
-}
-
-/// The step with parameters `params` (rotation vector, translation).
-fn pose_of(params: &Vec6) -> RigidTransform {
-    RigidTransform::from_rotation_vector(
-        DVec3::new(params[0], params[1], params[2]),
-        DVec3::new(params[3], params[4], params[5]),
-    )
 }
 
 /// What the person gave, as a Gaussian over the step from the start.

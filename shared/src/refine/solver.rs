@@ -185,13 +185,18 @@ pub(crate) fn params_of(delta: &RigidTransform) -> Vec6 {
     [w.x, w.y, w.z, t.x, t.y, t.z]
 }
 
+/// The step with parameters `params` (rotation vector, translation): the inverse of
+/// [`params_of`].
+pub(crate) fn pose_of(params: &Vec6) -> RigidTransform {
+    RigidTransform::from_rotation_vector(
+        DVec3::new(params[0], params[1], params[2]),
+        DVec3::new(params[3], params[4], params[5]),
+    )
+}
+
 /// `Exp(step) · delta`.
 pub(crate) fn apply_step(delta: &RigidTransform, step: &Vec6) -> RigidTransform {
-    let increment = RigidTransform::from_rotation_vector(
-        DVec3::new(step[0], step[1], step[2]),
-        DVec3::new(step[3], step[4], step[5]),
-    );
-    increment.compose(delta)
+    pose_of(step).compose(delta)
 }
 
 /// The row `[p × ∂r/∂p, ∂r/∂p]` of the Jacobian of a residual `r(p)` w.r.t. the parameters.
