@@ -38,7 +38,9 @@
 //! estimate is fused with what the person gave (anchors, and the start prior, centred at the
 //! pose the person aligned by hand before pinning when it is known:
 //! [`RefineInput::hand_aligned`]); held axes stay at the person's estimate and feed its
-//! uncertainty into the free ones. The
+//! uncertainty into the free ones. Scene and person are independent: when they disagree by
+//! more than their covariances allow (beyond the χ² quantile at
+//! [`RefineOptions::confidence`]), the result's covariance widens by the excess. The
 //! reported [`Uncertainty`] is the radius that holds the rotation (degrees) and the translation
 //! (metres) error with probability [`RefineOptions::confidence`] under the resulting covariance;
 //! the per-axis standard deviations are in [`RefineOutcome::axes`].
@@ -304,6 +306,9 @@ pub struct RefineStats {
     /// How much of the scene's own correction survived the fusion with the person's anchors and
     /// the prior (1: all of it, 0: none).
     pub scene_trust: f64,
+    /// How far the reported covariance was widened because the scene and the person disagreed
+    /// beyond their uncertainties (1: not at all).
+    pub consistency_ratio: f64,
 }
 
 /// The result of [`refine`].
@@ -356,6 +361,7 @@ pub fn refine(input: &RefineInput<'_>, options: &RefineOptions) -> RefineOutcome
         lidar_edges: lidar.edges.len(),
         image_edge_pixels: level.num_edge_pixels,
         stages: options.robust_scales_px.len(),
+        consistency_ratio: 1.0,
         ..RefineStats::default()
     };
     if stats.image_edge_pixels == 0 {
@@ -774,6 +780,25 @@ pub fn refine(input: &RefineInput<'_>, options: &RefineOptions) -> RefineOutcome
     // Covariance: the posterior information on the free axes and what the held axes (with the
     // start's uncertainty) feed into them.
     let mut covariance = held_axes_covariance(&posterior, &free, &prior_sigma);
+    // Scene and person are independent estimates: when they disagree by more than their claimed
+    // covariances allow, those claims are too small (a sloppier hand or picks than assumed, or
+    // a biased scene), and the result's covariance widens by the excess (a Birge ratio).
+    let consistency = consistency_ratio(
+        &scene_params,
+        &scene_covariance,
+        &person,
+        &free,
+        options.confidence,
+    );
+    stats.consistency_ratio = consistency;
+    if consistency > 1.0 {
+        notes.push(format!(
+            "the scene and the person's anchors and hand disagree by more than their uncertainties \
+             allow: the uncertainty is widened {:.1}×",
+            consistency.sqrt()
+        ));
+        covariance = linalg::scale(&covariance, consistency);
+    }
     if let Some(offset) = &person.unresolved {
         linalg::add_outer(&mut covariance, offset, 1.0);
     }
@@ -1186,6 +1211,44 @@ fn scene_observability(
     SceneObservability {
         sigma,
         is_constrained,
+    }
+}
+
+/// `D² / k` when the squared Mahalanobis distance `D²` between the scene's and the person's
+/// estimates on the `k` free axes exceeds the χ²ₖ quantile at `confidence` (the two then
+/// disagree more than their covariances allow), else 1.
+fn consistency_ratio(
+    scene_params: &Vec6,
+    scene_covariance: &Mat6,
+    person: &PersonEstimate,
+    free: &FreeMask,
+    confidence: f64,
+) -> f64 {
+    let person_covariance = linalg::pseudo_inverse_sym(&person.information, 1e-30);
+    let mut sum = linalg::add(scene_covariance, &person_covariance);
+    let mut difference = [0.0; N];
+    for i in 0..N {
+        if free[i] {
+            difference[i] = scene_params[i] - person.params[i];
+        } else {
+            sum[i] = [0.0; N];
+            for row in &mut sum {
+                row[i] = 0.0;
+            }
+            sum[i][i] = 1.0;
+        }
+    }
+    let dof = free.iter().filter(|f| **f).count();
+    let Some(weighted) = linalg::solve_spd(&sum, &difference) else {
+        return 1.0;
+    };
+    let distance_squared: f64 = difference.iter().zip(&weighted).map(|(a, b)| a * b).sum();
+    let is_inconsistent =
+        dof > 0 && distance_squared > chi_squared_quantile(dof as f64, confidence);
+    if is_inconsistent {
+        distance_squared / dof as f64
+    } else {
+        1.0
     }
 }
 

@@ -261,3 +261,41 @@ fn the_persons_estimate_leans_towards_the_hand_as_far_as_the_anchors_leave_it() 
     }
     assert_eq!(half.unresolved, None);
 }
+
+#[test]
+fn disagreement_beyond_both_uncertainties_widens_the_covariance() {
+    use super::{N, PersonEstimate, consistency_ratio};
+    // Scene and person each claim σ = 0.1 on every axis; tz is held.
+    let mut scene_covariance = [[0.0; N]; N];
+    let mut person_information = [[0.0; N]; N];
+    for i in 0..N {
+        scene_covariance[i][i] = 0.01;
+        person_information[i][i] = 100.0;
+    }
+    let person = PersonEstimate {
+        params: [0.0; N],
+        information: person_information,
+        unresolved: None,
+    };
+    let mut free = [true; N];
+    free[5] = false;
+    // A difference of one combined σ (√0.02) on each free axis: D² = 5, below χ²₅(0.9) ≈ 9.24.
+    let sigma = 0.02f64.sqrt();
+    let close = [sigma, -sigma, sigma, -sigma, sigma, 10.0];
+    assert_eq!(
+        consistency_ratio(&close, &scene_covariance, &person, &free, 0.9),
+        1.0,
+        "consistent estimates (and a held axis however far) leave it as it is"
+    );
+    // Three combined σ on each free axis: D² = 45, so the ratio is D²/k = 9.
+    let far = [
+        3.0 * sigma,
+        3.0 * sigma,
+        -3.0 * sigma,
+        3.0 * sigma,
+        -3.0 * sigma,
+        0.0,
+    ];
+    let ratio = consistency_ratio(&far, &scene_covariance, &person, &free, 0.9);
+    assert!((ratio - 9.0).abs() < 1e-9, "ratio {ratio}");
+}
