@@ -667,14 +667,7 @@ pub fn refine(input: &RefineInput<'_>, options: &RefineOptions) -> RefineOutcome
         .length()
         .to_degrees();
     let scene_covariance = {
-        let mut restricted = scene_information;
-        for i in 0..N {
-            for j in 0..N {
-                if !free[i] || !free[j] {
-                    restricted[i][j] = if i == j { 1.0 } else { 0.0 };
-                }
-            }
-        }
+        let restricted = restricted_to_free(&scene_information, &free);
         let mut c = linalg::pseudo_inverse_sym(&restricted, 1e-18);
         linalg::add_outer(&mut c, &disagreement, 1.0);
         if options.rival_minima {
@@ -1225,19 +1218,14 @@ fn consistency_ratio(
     confidence: f64,
 ) -> f64 {
     let person_covariance = linalg::pseudo_inverse_sym(&person.information, 1e-30);
-    let mut sum = linalg::add(scene_covariance, &person_covariance);
-    let mut difference = [0.0; N];
-    for i in 0..N {
+    let sum = restricted_to_free(&linalg::add(scene_covariance, &person_covariance), free);
+    let difference: Vec6 = std::array::from_fn(|i| {
         if free[i] {
-            difference[i] = scene_params[i] - person.params[i];
+            scene_params[i] - person.params[i]
         } else {
-            sum[i] = [0.0; N];
-            for row in &mut sum {
-                row[i] = 0.0;
-            }
-            sum[i][i] = 1.0;
+            0.0
         }
-    }
+    });
     let dof = free.iter().filter(|f| **f).count();
     let Some(weighted) = linalg::solve_spd(&sum, &difference) else {
         return 1.0;
@@ -1252,17 +1240,25 @@ fn consistency_ratio(
     }
 }
 
+/// `m` on the free axes, the identity on the held ones (so that it inverts there to nothing).
+fn restricted_to_free(m: &Mat6, free: &FreeMask) -> Mat6 {
+    std::array::from_fn(|i| {
+        std::array::from_fn(|j| {
+            if free[i] && free[j] {
+                m[i][j]
+            } else if i == j {
+                1.0
+            } else {
+                0.0
+            }
+        })
+    })
+}
+
 /// The covariance when the held axes keep the start's uncertainty (the prior) and the free axes
 /// are estimated given them: `C_ff = H_ff⁻¹ + K C_hh Kᵀ` with `K = H_ff⁻¹ H_fh`.
 fn held_axes_covariance(posterior: &Mat6, free: &FreeMask, prior_sigma: &Vec6) -> Mat6 {
-    let mut h_ff = *posterior;
-    for i in 0..N {
-        for j in 0..N {
-            if !free[i] || !free[j] {
-                h_ff[i][j] = if i == j { 1.0 } else { 0.0 };
-            }
-        }
-    }
+    let h_ff = restricted_to_free(posterior, free);
     let inv_ff = linalg::pseudo_inverse_sym(&h_ff, 1e-18);
     let mut covariance = ZERO66;
     for i in 0..N {
