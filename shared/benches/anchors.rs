@@ -9,7 +9,7 @@ use criterion::{BenchmarkId, Criterion, criterion_group, criterion_main};
 use glam::{DQuat, DVec2, DVec3};
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-use xrcal_shared::anchors::{AnchorSolution, AnchorSolver};
+use xrcal_shared::anchors::{AnchorParams, AnchorSolution, AnchorSolver};
 use xrcal_shared::camera::{CameraModel, Distortion};
 use xrcal_shared::pose::RigidTransform;
 use xrcal_shared::protocol::Anchor;
@@ -98,18 +98,37 @@ fn bench_anchors(c: &mut Criterion) {
             let scenes: Vec<_> = (0..NUM_SCENES)
                 .map(|_| scene(&mut rng, &camera, num_anchors))
                 .collect();
-            let mut solver = AnchorSolver::default();
-            let mut solution = AnchorSolution::default();
-            let mut next = 0;
-            group.bench_function(BenchmarkId::from_parameter(num_anchors), |b| {
-                b.iter(|| {
-                    let (asked, anchors) = &scenes[next % NUM_SCENES];
-                    next += 1;
-                    solver.solve_into(black_box(asked), black_box(anchors), &camera, &mut solution);
-                    assert!(solution.status.is_solved());
-                    black_box(&solution);
+            // The default solver, and for 3–4 anchors also the one without the hand prior
+            // (least squares alone), to show what the prior costs.
+            let exact = AnchorParams {
+                hand_prior_px_per_m: 0.0,
+                ..AnchorParams::default()
+            };
+            let variants: &[(&str, AnchorParams)] = if matches!(num_anchors, 3 | 4) {
+                &[("", AnchorParams::default()), ("exact_", exact)]
+            } else {
+                &[("", AnchorParams::default())]
+            };
+            for (prefix, params) in variants {
+                let mut solver = AnchorSolver::new(*params);
+                let mut solution = AnchorSolution::default();
+                let mut next = 0;
+                let id = BenchmarkId::from_parameter(format!("{prefix}{num_anchors}"));
+                group.bench_function(id, |b| {
+                    b.iter(|| {
+                        let (asked, anchors) = &scenes[next % NUM_SCENES];
+                        next += 1;
+                        solver.solve_into(
+                            black_box(asked),
+                            black_box(anchors),
+                            &camera,
+                            &mut solution,
+                        );
+                        assert!(solution.status.is_solved());
+                        black_box(&solution);
+                    });
                 });
-            });
+            }
         }
         group.finish();
     }

@@ -13,7 +13,8 @@
 //!   the orientation is the unique one mapping the rays onto the directions to `P₁`, `P₂`
 //!   (2 DoF left: where on the surface).
 //! - **3 anchors**: closed-form P3P (Lambda Twist, up to four poses), the one nearest the asked
-//!   pose, polished by least squares on the pixel error (0 DoF left).
+//!   pose, polished by least squares on the pixel error (0 DoF left; the hand prior, below,
+//!   keeps the asked pose in a direction they barely determine).
 //! - **4 or more**: P3P hypotheses on triples scored by a truncated cost (MSAC), ties going to the
 //!   one nearest the asked pose; robust least squares (Cauchy) on its inliers, the inlier set
 //!   re-decided from the fit until it settles; per-anchor residuals and outlier flags: an anchor
@@ -23,7 +24,10 @@
 //!   absorbs to within a few pixels cannot be told from a consistent set, and is not flagged.
 //!
 //! Least squares (three or more anchors) carries a weak prior towards the asked pose that only
-//! acts where the anchors leave freedom ([`AnchorParams::prior_weight_px_per_m`]).
+//! acts where the anchors leave freedom ([`AnchorParams::prior_weight_px_per_m`]), and the hand
+//! prior ([`AnchorParams::hand_prior_px_per_m`]) where they barely determine the pose: three
+//! anchors nearly in a line fix the roll about that line only through pick noise, and an exact
+//! fit of noisy picks there would make the camera jump by metres.
 //!
 //! "Nearest" is measured by the camera centre first: for one anchor the centre is kept, for two it
 //! is the nearest point of the constraint surface (after which the orientation is unique); where
@@ -74,6 +78,23 @@ pub struct AnchorParams {
     /// Well-placed anchors give eigenvalues of 10–10⁶ px²/m²; 1e-4 (a threshold of 1e-8) counts
     /// only (numerically) exact degeneracy as free.
     pub prior_weight_px_per_m: f64,
+    /// `w` of the hand prior, pixels per metre: the asked pose (the person's hand) as a Gaussian
+    /// prior of weight `w²` in the pose metric, in the directions the anchors (three or more)
+    /// determine only weakly: eigendirections of their normal equations with curvature `λ`
+    /// below `4w²` get weight `w² (1 − λ / 4w²)`, the others none, so that anchors that see
+    /// every direction well are met exactly. `w = σ_pick / σ_hand`: 20 is a 2 px pick against a
+    /// hand 10 cm off (the refinement's assumptions); moving the camera 1 m along a direction
+    /// of curvature `4w²` moves the anchors by 40 px (root sum of squares). Four or more
+    /// anchors spread over the image usually see every direction that well; three nearly
+    /// never do (one direction of 30–700 px²/m² even for near points spread over the image),
+    /// and three nearly in a line leave the roll about it to the pick noise, where an exact fit
+    /// turns the camera by metres. 0: exact fits (the least-squares pose wherever the anchors
+    /// determine it at all).
+    pub hand_prior_px_per_m: f64,
+    /// The hand prior may make the pins slip by this much at most (rms over the anchors, above
+    /// their least-squares residuals), pixels: a hand far from where the anchors put the camera
+    /// pulls only as far as that. A pin stays within about a pick's noise.
+    pub hand_prior_max_slip_px: f64,
     /// `c` of the Cauchy loss of the robust fit (four or more anchors), pixels: residuals well
     /// beyond it pull with weight `c²/r²`.
     pub robust_scale_px: f64,
@@ -99,6 +120,8 @@ impl Default for AnchorParams {
             min_separation_m: 1e-6,
             min_ray_angle_rad: 1e-7,
             prior_weight_px_per_m: 1e-4,
+            hand_prior_px_per_m: 20.0,
+            hand_prior_max_slip_px: 1.0,
             robust_scale_px: 2.0,
             outlier_min_px: 3.0,
             outlier_median_factor: 5.0,
@@ -145,8 +168,9 @@ impl Default for AnchorSolution {
 /// The outcome of a solve.
 #[derive(Debug, Clone, PartialEq)]
 pub enum SolveStatus {
-    /// The returned pose meets the anchors: exactly for up to three anchors (and more that agree),
-    /// in the least-squares sense otherwise (see the residuals).
+    /// The returned pose meets the anchors: exactly for up to three anchors (and more that agree)
+    /// where they determine it well, within [`AnchorParams::hand_prior_max_slip_px`] where the
+    /// hand prior acts, in the least-squares sense otherwise (see the residuals).
     Solved,
     /// No pose was solved; the asked pose is returned unchanged.
     Failed(AnchorError),
@@ -418,6 +442,11 @@ impl AnchorSolver {
                     pnp::solve_three_anchors(&context, prepared)?
                 } else {
                     pnp::solve_many_anchors(&context, &mut self.scratch, is_outlier)?
+                };
+                let pose = if params.hand_prior_px_per_m > 0.0 {
+                    pnp::with_hand_prior(&context, &self.scratch.anchors, is_outlier, &pose)
+                } else {
+                    pose
                 };
                 let is_finite = pose.rotation.is_finite() && pose.translation_m.is_finite();
                 if !is_finite {

@@ -429,3 +429,19 @@ fn check_in_front(
     }
     Ok(())
 }
+
+/// The pose solved from the anchors not flagged as outliers, with the hand prior
+/// ([`AnchorParams::hand_prior_px_per_m`]) on the directions they barely determine.
+pub(super) fn with_hand_prior(
+    context: &Context<'_>,
+    anchors: &[PreparedAnchor],
+    is_outlier: &[bool],
+    pose: &RigidTransform,
+) -> RigidTransform {
+    let is_active: Vec<bool> = (0..anchors.len())
+        .map(|i| !is_outlier.get(i).copied().unwrap_or(false))
+        .collect();
+    context
+        .problem(anchors, &is_active, Loss::Squared)
+        .with_hand_prior(pose)
+}

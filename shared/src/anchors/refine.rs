@@ -29,6 +29,13 @@ const MAX_FREE_STEPS: usize = 8;
 /// Halvings of a free step that raises the pixel cost, before giving up on moving further.
 const MAX_FREE_STEP_HALVINGS: usize = 4;
 
+/// Gauss–Newton iterations of the hand prior (it settles in a few: the start is the anchors' own
+/// optimum and the pull is weak where it acts).
+const MAX_HAND_PRIOR_ITERATIONS: usize = 10;
+
+/// The hand prior has settled when a step is shorter than this, metres (scaled pose units).
+const HAND_PRIOR_STEP_TOLERANCE_M: f64 = 1e-7;
+
 /// The loss applied to each anchor's squared pixel residual `s = |r|²`.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub(super) enum Loss {
@@ -195,21 +202,7 @@ impl Problem<'_> {
         if eigenvalues.iter().all(|value| *value >= curvature_limit) {
             return None;
         }
-        // In the scaled coordinates: −ℓ·rotation_vector(R R_askedᵀ) turns towards the asked
-        // rotation, and v = R (c − c_asked) moves the centre onto the asked one (Δc = −Rᵀ v).
-        let rotation_error =
-            rotation_vector(camera_from_lidar.rotation * self.prior.asked_rotation.conjugate())
-                * self.prior.scene_scale_m;
-        let centre = camera_from_lidar.inverse().translation_m;
-        let centre_step = camera_from_lidar.rotation * (centre - self.prior.asked_centre);
-        let towards_asked = [
-            -rotation_error.x,
-            -rotation_error.y,
-            -rotation_error.z,
-            centre_step.x,
-            centre_step.y,
-            centre_step.z,
-        ];
+        let towards_asked = self.step_to_asked(camera_from_lidar);
         let mut step = [0.0_f64; 6];
         for (value, vector) in eigenvalues.iter().zip(&eigenvectors) {
             if *value < curvature_limit {
@@ -221,6 +214,129 @@ impl Problem<'_> {
         }
         let length = step.iter().map(|s| s * s).sum::<f64>().sqrt();
         (length > self.params.step_tolerance_m && length.is_finite()).then_some(step)
+    }
+
+    /// The scaled step `(ωℓ, v)` from `camera_from_lidar` to the asked pose, to first order:
+    /// `−ℓ·rotation_vector(R R_askedᵀ)` turns towards the asked rotation, and `v = R (c − c_asked)`
+    /// moves the centre onto the asked one (`Δc = −Rᵀ v`).
+    fn step_to_asked(&self, camera_from_lidar: &RigidTransform) -> [f64; 6] {
+        let rotation_error =
+            rotation_vector(camera_from_lidar.rotation * self.prior.asked_rotation.conjugate())
+                * self.prior.scene_scale_m;
+        let centre = camera_from_lidar.inverse().translation_m;
+        let centre_step = camera_from_lidar.rotation * (centre - self.prior.asked_centre);
+        [
+            -rotation_error.x,
+            -rotation_error.y,
+            -rotation_error.z,
+            centre_step.x,
+            centre_step.y,
+            centre_step.z,
+        ]
+    }
+
+    /// The hand prior (see [`AnchorParams::hand_prior_px_per_m`]) from the least-squares pose
+    /// `start`: Gauss–Newton on the pixel cost plus, in each eigendirection of its Hessian with
+    /// curvature `λ` below `4w²`, a pull towards the asked pose of weight `w² (1 − λ / 4w²)`. A
+    /// direction the anchors barely see (curvature near 0) goes to the asked pose, one they see
+    /// well (`λ ≥ 4w²`) is solved from the anchors alone, exactly, and the blend between is
+    /// continuous (the pose does not jump as anchors are dragged). Where that would make the
+    /// pins slip by more than [`AnchorParams::hand_prior_max_slip_px`] (rms over the anchors, a
+    /// hand far from what the anchors say), the pull is towards the point on the way from
+    /// `start` to the asked pose that keeps the slip at that. `start` is returned when every
+    /// direction is seen well, or when the iteration does not settle.
+    pub(super) fn with_hand_prior(&self, start: &RigidTransform) -> RigidTransform {
+        let start_cost = self.cost(start);
+        let num_active = self.is_active.iter().filter(|a| **a).count().max(1) as f64;
+        let slip_rms_px =
+            |pose: &RigidTransform| ((self.cost(pose) - start_cost).max(0.0) / num_active).sqrt();
+        let Some(pose) = self.towards_target(start, self.prior) else {
+            return *start;
+        };
+        let max_slip_px = self.params.hand_prior_max_slip_px;
+        let slip_px = slip_rms_px(&pose);
+        if slip_px <= max_slip_px {
+            return pose;
+        }
+        // The slip grows about linearly with the distance to the target.
+        let fraction = max_slip_px / slip_px;
+        let asked_step = self.prior.asked_rotation * start.rotation.conjugate();
+        let asked_step = if asked_step.w < 0.0 {
+            -asked_step
+        } else {
+            asked_step
+        };
+        let start_centre = start.inverse().translation_m;
+        let nearer = Prior {
+            asked_rotation: (DQuat::IDENTITY.slerp(asked_step, fraction) * start.rotation)
+                .normalize(),
+            asked_centre: start_centre.lerp(self.prior.asked_centre, fraction),
+            ..self.prior
+        };
+        match self.towards_target(start, nearer) {
+            Some(pose) if slip_rms_px(&pose) <= 2.0 * max_slip_px => pose,
+            _ => *start,
+        }
+    }
+
+    /// Gauss–Newton of [`Self::with_hand_prior`] with the pull towards `target`; `None` when
+    /// every direction is seen well or it does not settle. The pull's directions and weights
+    /// come from the Hessian at `start` (one eigen-decomposition): the prior is then the fixed
+    /// quadratic `½ (Δ − b)ᵀ Π (Δ − b)`, with `b` the step to the target, and each iteration
+    /// solves `(H + Π) Δ = −g + Π b`.
+    fn towards_target(&self, start: &RigidTransform, target: Prior) -> Option<RigidTransform> {
+        let problem = Problem {
+            prior: target,
+            ..*self
+        };
+        let w2 = self.params.hand_prior_px_per_m.powi(2);
+        let limit = 4.0 * w2;
+        let at_start = problem.linearize(start);
+        let is_clearly_determined =
+            min_eigenvalue_lower_bound(&at_start.hessian).is_some_and(|bound| bound >= limit);
+        if is_clearly_determined {
+            return None;
+        }
+        let (eigenvalues, eigenvectors) = symmetric_eigen(&at_start.hessian);
+        if eigenvalues.iter().all(|value| *value >= limit) {
+            return None;
+        }
+        let mut pull: Mat6 = [[0.0; 6]; 6];
+        for (value, vector) in eigenvalues.iter().zip(&eigenvectors) {
+            let weight = w2 * (1.0 - value.max(0.0) / limit).max(0.0);
+            for a in 0..6 {
+                for b in 0..6 {
+                    pull[a][b] += weight * vector[a] * vector[b];
+                }
+            }
+        }
+        let mut pose = *start;
+        let mut linearization = at_start;
+        for _ in 0..MAX_HAND_PRIOR_ITERATIONS {
+            let towards_target = problem.step_to_asked(&pose);
+            let mut system = linearization.hessian;
+            let mut rhs = [0.0_f64; 6];
+            for a in 0..6 {
+                rhs[a] = -linearization.gradient[a];
+                for b in 0..6 {
+                    system[a][b] += pull[a][b];
+                    rhs[a] += pull[a][b] * towards_target[b];
+                }
+            }
+            let step = solve_spd(&system, &rhs)?;
+            let length = step.iter().map(|s| s * s).sum::<f64>().sqrt();
+            if !length.is_finite() {
+                return None;
+            }
+            pose = problem.apply_step(&pose, &step);
+            // Far looser than the least squares' own tolerance: a prior's balance needs no
+            // nanometres.
+            if length <= HAND_PRIOR_STEP_TOLERANCE_M {
+                return Some(pose);
+            }
+            linearization = problem.linearize(&pose);
+        }
+        None
     }
 
     fn distance_sq_to_asked(&self, camera_from_lidar: &RigidTransform) -> f64 {

@@ -11,6 +11,15 @@ use super::*;
 use crate::camera::Distortion;
 use crate::linalg::solve_spd;
 
+/// The solver without the hand prior: least squares alone, so exact anchors give the exact pose
+/// wherever they determine it at all.
+fn exact_solver() -> AnchorSolver {
+    AnchorSolver::new(AnchorParams {
+        hand_prior_px_per_m: 0.0,
+        ..AnchorParams::default()
+    })
+}
+
 /// The four camera models, with the coefficients the camera tests take from OpenCV.
 fn cameras() -> [(&'static str, CameraModel); 4] {
     [
@@ -414,7 +423,7 @@ fn two_anchor_nearest_point_handles_the_axis_and_the_wedge() {
 #[test]
 fn four_or_more_exact_anchors_give_the_true_pose() {
     let mut rng = ChaCha8Rng::seed_from_u64(13);
-    let mut solver = AnchorSolver::default();
+    let mut solver = exact_solver();
     let mut solution = AnchorSolution::default();
     let (mut worst_rad, mut worst_m) = (0.0_f64, 0.0_f64);
     for (name, camera) in cameras() {
@@ -453,7 +462,7 @@ fn four_or_more_exact_anchors_give_the_true_pose() {
 #[test]
 fn three_exact_anchors_give_the_true_pose_near_the_asked_one() {
     let mut rng = ChaCha8Rng::seed_from_u64(14);
-    let mut solver = AnchorSolver::default();
+    let mut solver = exact_solver();
     let mut solution = AnchorSolution::default();
     let (mut worst_rad, mut worst_m, mut worst_px) = (0.0_f64, 0.0_f64, 0.0_f64);
     for (name, camera) in cameras() {
@@ -511,7 +520,7 @@ fn three_collinear_anchors_are_met_with_the_roll_from_the_asked_pose() {
             })
             .collect();
         let asked = perturbed(&mut rng, &truth, 0.05, 0.2);
-        let solution = solve(&asked, &anchors, &camera);
+        let solution = exact_solver().solve(&asked, &anchors, &camera);
         assert_eq!(solution.status, SolveStatus::Solved, "case {case}");
         let pose = solution.camera_from_lidar;
         for anchor in &anchors {
@@ -621,7 +630,7 @@ fn unabsorbable_px(
 #[test]
 fn one_bad_anchor_of_four_is_flagged() {
     let mut rng = ChaCha8Rng::seed_from_u64(16);
-    let mut solver = AnchorSolver::default();
+    let mut solver = exact_solver();
     let mut solution = AnchorSolution::default();
     let (mut worst_rad, mut worst_m) = (0.0_f64, 0.0_f64);
     let mut failures = Vec::new();
@@ -687,7 +696,7 @@ fn one_bad_anchor_of_four_is_flagged() {
 #[test]
 fn noisy_anchors_give_sensible_residuals_and_no_false_outliers() {
     let mut rng = ChaCha8Rng::seed_from_u64(17);
-    let mut solver = AnchorSolver::default();
+    let mut solver = exact_solver();
     let mut solution = AnchorSolution::default();
     let (mut num_cases, mut num_false_flags) = (0, 0);
     let (mut worst_rms_px, mut worst_max_px, mut worst_m) = (0.0_f64, 0.0_f64, 0.0_f64);
@@ -867,7 +876,7 @@ fn an_anchor_behind_the_camera_is_flagged_or_reported() {
         let point_in_camera = truth.transform_point(DVec3::from_array(anchors[4].point_in_lidar));
         anchors[4].point_in_lidar = truth.inverse().transform_point(-point_in_camera).to_array();
         let asked = perturbed(&mut rng, &truth, 0.02, 0.1);
-        let solution = solve(&asked, &anchors, &camera);
+        let solution = exact_solver().solve(&asked, &anchors, &camera);
         assert_finite(&solution);
         assert_eq!(solution.status, SolveStatus::Solved, "case {case}");
         if solution.outliers == [false, false, false, false, true] {
@@ -877,7 +886,7 @@ fn an_anchor_behind_the_camera_is_flagged_or_reported() {
         }
         // Three anchors, one behind: either no pose (a status) or one that really meets them.
         let three = [anchors[0].clone(), anchors[1].clone(), anchors[4].clone()];
-        let solution = solve(&asked, &three, &camera);
+        let solution = exact_solver().solve(&asked, &three, &camera);
         assert_finite(&solution);
         match solution.status {
             SolveStatus::Solved => {
@@ -918,10 +927,19 @@ fn reusing_the_solver_keeps_its_buffers() {
 #[test]
 fn random_garbage_never_panics_or_gives_non_finite_numbers() {
     let mut rng = ChaCha8Rng::seed_from_u64(21);
-    let mut solver = AnchorSolver::default();
+    let mut exact = exact_solver();
+    let mut with_hand_prior = AnchorSolver::default();
+    let max_slip_px = with_hand_prior.params.hand_prior_max_slip_px;
     let mut solution = AnchorSolution::default();
     let mut num_solved = 0;
-    for case in 0..400 {
+    for case in 0..800 {
+        let is_exact = case % 2 == 0;
+        let solver = if is_exact {
+            &mut exact
+        } else {
+            &mut with_hand_prior
+        };
+        let case = case / 2;
         let (_, camera) = cameras()[case % 4];
         let scale = [1e-3, 1.0, 30.0, 1e5][case / 4 % 4];
         let n = rng.random_range(0..9);
@@ -946,14 +964,16 @@ fn random_garbage_never_panics_or_gives_non_finite_numbers() {
         match &solution.status {
             SolveStatus::Solved => {
                 num_solved += 1;
-                // Up to three anchors, a solved pose meets them.
+                // Up to three anchors, a solved pose meets them: exactly, or within the hand
+                // prior's slip (its fallback accepts twice the bound).
                 if n <= 3 {
+                    let rms_px = (solution.residuals_px.iter().map(|r| r * r).sum::<f64>()
+                        / n.max(1) as f64)
+                        .sqrt();
+                    let tolerance_px = if is_exact { 0.0 } else { 2.0 * max_slip_px };
                     assert!(
-                        solution
-                            .residuals_px
-                            .iter()
-                            .all(|r| *r < 1e-6 * (1.0 + scale)),
-                        "case {case}: {:?}",
+                        rms_px <= tolerance_px + 1e-6 * (1.0 + scale),
+                        "case {case} (exact: {is_exact}): {:?}",
                         solution.residuals_px
                     );
                 }
@@ -961,5 +981,143 @@ fn random_garbage_never_panics_or_gives_non_finite_numbers() {
             SolveStatus::Failed(_) => assert_eq!(solution.camera_from_lidar, asked, "case {case}"),
         }
     }
-    println!("garbage: {num_solved} of 400 solved");
+    println!("garbage: {num_solved} of 800 solved");
+}
+
+/// Anchors at `pixels`, their points `depths_m` in front of the camera at `camera_from_lidar`.
+fn anchors_at(
+    camera: &CameraModel,
+    camera_from_lidar: &RigidTransform,
+    pixels: &[DVec2],
+    depths_m: &[f64],
+) -> Vec<Anchor> {
+    pixels
+        .iter()
+        .zip(depths_m)
+        .map(|(pixel, depth_m)| {
+            let ray = camera.unproject(*pixel).unwrap();
+            let point_in_camera = ray * (depth_m / ray.z);
+            Anchor {
+                id: String::new(),
+                point_in_lidar: camera_from_lidar
+                    .inverse()
+                    .transform_point(point_in_camera)
+                    .to_array(),
+                pixel: camera.project(point_in_camera).unwrap().to_array(),
+            }
+        })
+        .collect()
+}
+
+#[test]
+fn anchors_that_see_every_direction_are_met_exactly_with_the_hand_prior() {
+    let mut rng = ChaCha8Rng::seed_from_u64(22);
+    let mut solver = AnchorSolver::default();
+    let mut solution = AnchorSolution::default();
+    let (mut worst_rad, mut worst_m) = (0.0_f64, 0.0_f64);
+    for (name, camera) in cameras() {
+        let (w, h) = (f64::from(camera.width), f64::from(camera.height));
+        for case in 0..50 {
+            // Four to six near points spread over the image and in depth: every direction moves
+            // some pin by far more than the hand prior's threshold. (Three anchors, even placed
+            // like this, leave one direction with a curvature of only 30–700 px²/m²: there the
+            // hand prior acts, as it should.)
+            let n = 4 + case % 3;
+            let pixels: Vec<DVec2> = (0..n)
+                .map(|k| {
+                    let corner = [
+                        (0.2, 0.2),
+                        (0.8, 0.25),
+                        (0.5, 0.8),
+                        (0.25, 0.7),
+                        (0.75, 0.75),
+                    ][k % 5];
+                    DVec2::new(
+                        w * (corner.0 + rng.random_range(-0.05..0.05)),
+                        h * (corner.1 + rng.random_range(-0.05..0.05)),
+                    )
+                })
+                .collect();
+            let depths_m: Vec<f64> = (0..n)
+                .map(|k| [2.0, 5.0, 3.0, 6.0, 2.5, 4.0][k % 6] + rng.random_range(-0.3..0.3))
+                .collect();
+            let truth = random_pose(&mut rng);
+            let anchors = anchors_at(&camera, &truth, &pixels, &depths_m);
+            let asked = perturbed(&mut rng, &truth, 0.01, 0.1);
+            solver.solve_into(&asked, &anchors, &camera, &mut solution);
+            assert_eq!(solution.status, SolveStatus::Solved, "{name} case {case}");
+            let (rotation_rad, translation_m) = solution.camera_from_lidar.distance_to(&truth);
+            worst_rad = worst_rad.max(rotation_rad);
+            worst_m = worst_m.max(translation_m);
+        }
+    }
+    println!("well-placed exact anchors, hand prior on: worst {worst_rad:e} rad, {worst_m:e} m");
+    assert!(
+        worst_rad <= 1e-9 && worst_m <= 1e-9,
+        "{worst_rad:e} rad, {worst_m:e} m"
+    );
+}
+
+#[test]
+fn nearly_collinear_noisy_anchors_leave_the_weak_direction_to_the_hand() {
+    // Three picks (1.5 px noise) nearly on one line, 8–20 m away: the roll about that line rests
+    // on the noise alone. The exact fit turns the camera by whatever the noise says; the hand
+    // prior keeps the hand's roll there, with pins slipping by at most its bound.
+    let mut rng = ChaCha8Rng::seed_from_u64(23);
+    let (_, camera) = cameras()[1];
+    let mut exact = exact_solver();
+    let mut with_hand_prior = AnchorSolver::default();
+    let max_slip_px = with_hand_prior.params.hand_prior_max_slip_px;
+    let (mut exact_m, mut hand_m) = (Vec::new(), Vec::new());
+    let mut worst_slip_px = 0.0_f64;
+    for case in 0..60 {
+        let truth = random_pose(&mut rng);
+        let row = rng.random_range(300.0..500.0);
+        let pixels: Vec<DVec2> = [300.0, 640.0, 980.0]
+            .iter()
+            .map(|u| {
+                DVec2::new(
+                    u + rng.random_range(-20.0..20.0),
+                    row + rng.random_range(-3.0..3.0),
+                )
+            })
+            .collect();
+        let depths_m = [8.0, 14.0, 20.0].map(|d: f64| d + rng.random_range(-1.0..1.0));
+        let mut anchors = anchors_at(&camera, &truth, &pixels, &depths_m);
+        for anchor in &mut anchors {
+            anchor.pixel[0] += gaussian(&mut rng, 1.5);
+            anchor.pixel[1] += gaussian(&mut rng, 1.5);
+        }
+        let asked = perturbed(&mut rng, &truth, 0.3_f64.to_radians(), 0.05);
+        let exact_solution = exact.solve(&asked, &anchors, &camera);
+        let solution = with_hand_prior.solve(&asked, &anchors, &camera);
+        assert_eq!(solution.status, SolveStatus::Solved, "case {case}");
+        if !exact_solution.status.is_solved() {
+            continue;
+        }
+        exact_m.push(exact_solution.camera_from_lidar.distance_to(&truth).1);
+        hand_m.push(solution.camera_from_lidar.distance_to(&truth).1);
+        let rms = |r: &[f64]| (r.iter().map(|x| x * x).sum::<f64>() / r.len() as f64).sqrt();
+        worst_slip_px =
+            worst_slip_px.max(rms(&solution.residuals_px) - rms(&exact_solution.residuals_px));
+    }
+    let median = |v: &mut Vec<f64>| {
+        v.sort_by(f64::total_cmp);
+        v[v.len() / 2]
+    };
+    let (exact_median_m, hand_median_m) = (median(&mut exact_m), median(&mut hand_m));
+    println!(
+        "nearly collinear: camera centre off by a median {exact_median_m:.3} m (exact) and \
+         {hand_median_m:.3} m (hand prior), {} cases; worst slip {worst_slip_px:.3} px",
+        exact_m.len()
+    );
+    assert!(exact_m.len() >= 50);
+    assert!(
+        hand_median_m < 0.5 * exact_median_m,
+        "{hand_median_m} m against {exact_median_m} m"
+    );
+    assert!(
+        worst_slip_px <= 2.0 * max_slip_px + 1e-9,
+        "{worst_slip_px} px"
+    );
 }
