@@ -93,7 +93,8 @@ pub struct AnchorParams {
     pub hand_prior_px_per_m: f64,
     /// The hand prior may make the pins slip by this much at most (rms over the anchors, above
     /// their least-squares residuals), pixels: a hand far from where the anchors put the camera
-    /// pulls only as far as that. A pin stays within about a pick's noise.
+    /// pulls only as far as that (the linear estimate of how far may overshoot: up to twice
+    /// this is accepted, else the anchors' own fit is kept). A pin stays within a pick's noise.
     pub hand_prior_max_slip_px: f64,
     /// `c` of the Cauchy loss of the robust fit (four or more anchors), pixels: residuals well
     /// beyond it pull with weight `c²/r²`.
@@ -169,8 +170,9 @@ impl Default for AnchorSolution {
 #[derive(Debug, Clone, PartialEq)]
 pub enum SolveStatus {
     /// The returned pose meets the anchors: exactly for up to three anchors (and more that agree)
-    /// where they determine it well, within [`AnchorParams::hand_prior_max_slip_px`] where the
-    /// hand prior acts, in the least-squares sense otherwise (see the residuals).
+    /// where they determine it well, within about [`AnchorParams::hand_prior_max_slip_px`] (twice
+    /// it at most) where the hand prior acts, in the least-squares sense otherwise (see the
+    /// residuals).
     Solved,
     /// No pose was solved; the asked pose is returned unchanged.
     Failed(AnchorError),
