@@ -446,7 +446,7 @@ impl AnchorSolver {
                     pnp::solve_many_anchors(&context, &mut self.scratch, is_outlier)?
                 };
                 let pose = if params.hand_prior_px_per_m > 0.0 {
-                    pnp::with_hand_prior(&context, &self.scratch.anchors, is_outlier, &pose)
+                    pnp::with_hand_prior(&context, &mut self.scratch, is_outlier, &pose)
                 } else {
                     pose
                 };

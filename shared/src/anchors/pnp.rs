@@ -430,18 +430,20 @@ fn check_in_front(
     Ok(())
 }
 
-/// The pose solved from the anchors not flagged as outliers, with the hand prior
+/// The pose solved from the anchors (in `scratch`) not flagged as outliers, with the hand prior
 /// ([`AnchorParams::hand_prior_px_per_m`]) on the directions they barely determine.
 pub(super) fn with_hand_prior(
     context: &Context<'_>,
-    anchors: &[PreparedAnchor],
+    scratch: &mut Scratch,
     is_outlier: &[bool],
     pose: &RigidTransform,
 ) -> RigidTransform {
-    let is_active: Vec<bool> = (0..anchors.len())
-        .map(|i| !is_outlier.get(i).copied().unwrap_or(false))
-        .collect();
+    let Scratch {
+        anchors, is_active, ..
+    } = scratch;
+    is_active.clear();
+    is_active.extend((0..anchors.len()).map(|i| !is_outlier.get(i).copied().unwrap_or(false)));
     context
-        .problem(anchors, &is_active, Loss::Squared)
+        .problem(anchors, is_active, Loss::Squared)
         .with_hand_prior(pose)
 }

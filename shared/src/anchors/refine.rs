@@ -246,13 +246,13 @@ impl Problem<'_> {
     /// `start` to the asked pose that keeps the slip at that. `start` is returned when every
     /// direction is seen well, or when the iteration does not settle.
     pub(super) fn with_hand_prior(&self, start: &RigidTransform) -> RigidTransform {
+        let Some(pose) = self.towards_target(start, self.prior) else {
+            return *start;
+        };
         let start_cost = self.cost(start);
         let num_active = self.is_active.iter().filter(|a| **a).count().max(1) as f64;
         let slip_rms_px =
             |pose: &RigidTransform| ((self.cost(pose) - start_cost).max(0.0) / num_active).sqrt();
-        let Some(pose) = self.towards_target(start, self.prior) else {
-            return *start;
-        };
         let max_slip_px = self.params.hand_prior_max_slip_px;
         let slip_px = slip_rms_px(&pose);
         if slip_px <= max_slip_px {
