@@ -1,11 +1,11 @@
-//! `xrcal synth --out scan.mcap [--lidar vls128|hdl64|vlp16] [--seed N]`: a synthetic scan and
-//! its `truth.json`, in the layout of `../shared/data`.
+//! `xrcal synth --out scan.mcap [--lidar vls128|hdl64|vlp16] [--seed N] [--no-ring] [--fisheye]`:
+//! a synthetic scan and its `truth.json`, in the layout of `../shared/data`.
 
 use std::io::BufWriter;
 use std::path::PathBuf;
 
 use serde_json::json;
-use xrcal_shared::synth::{LidarPreset, SynthOptions, SyntheticScan, synthesize};
+use xrcal_shared::synth::{Lens, LidarPreset, SynthOptions, SyntheticScan, synthesize};
 
 use super::Failure;
 use crate::mcap_write::{ChunkCompression, write_mcap};
@@ -24,6 +24,9 @@ pub(crate) struct SynthArgs {
     /// Omit the `ring` field, as KITTI does.
     #[arg(long)]
     no_ring: bool,
+    /// A fisheye camera (`equidistant`, about 150° across) instead of the `plumb_bob` one.
+    #[arg(long)]
+    fisheye: bool,
 }
 
 /// A fixed stamp so that the same seed writes the same bytes.
@@ -68,6 +71,11 @@ pub(crate) fn run(args: &SynthArgs) -> Result<(), Failure> {
         lidar: args.lidar.model(),
         seed: args.seed,
         include_ring_field: !args.no_ring,
+        lens: if args.fisheye {
+            Lens::Fisheye
+        } else {
+            Lens::PlumbBob
+        },
         ..SynthOptions::default()
     };
     let synthetic = synthesize(&options);

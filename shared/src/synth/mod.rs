@@ -71,6 +71,8 @@ pub struct SynthOptions {
     pub supersampling: Supersampling,
     /// Whether the renderer casts shadows.
     pub shadows: Shadows,
+    /// The camera's lens.
+    pub lens: Lens,
 }
 
 impl Default for SynthOptions {
@@ -84,6 +86,7 @@ impl Default for SynthOptions {
             point_order: PointOrder::RingMajor,
             supersampling: Supersampling::Edges,
             shadows: Shadows::Cast,
+            lens: Lens::PlumbBob,
         }
     }
 }
@@ -171,25 +174,59 @@ pub fn perturb(camera_from_lidar: &RigidTransform, seed: u64) -> RigidTransform 
     camera_from_lidar.compose(&delta)
 }
 
-/// The synthetic camera: fx = fy = 1000 px at 1920 px width (scaled with the width), the
-/// principal point a few pixels off centre, moderate barrel distortion (`plumb_bob`).
-pub fn camera_model(width: u32, height: u32) -> CameraModel {
-    let scale = f64::from(width) / 1920.0;
-    CameraModel {
-        width,
-        height,
-        fx: 1000.0 * scale,
-        fy: 1000.0 * scale,
-        cx: 0.5 * (f64::from(width) - 1.0) + 4.0 * scale,
-        cy: 0.5 * (f64::from(height) - 1.0) - 3.0 * scale,
-        distortion: Distortion::PlumbBob {
-            k1: -0.21,
-            k2: 0.048,
-            p1: 0.0006,
-            p2: -0.0004,
-            k3: 0.0,
-        },
+/// The synthetic camera's lens.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Lens {
+    /// fx = fy = 1000 px at 1920 px width (scaled with the width, about 88° across), moderate
+    /// barrel distortion (`plumb_bob`).
+    #[default]
+    PlumbBob,
+    /// A fisheye (`equidistant`, Kannala–Brandt) that spans about 150° across the image width.
+    Fisheye,
+}
+
+impl Lens {
+    /// The camera of this lens for an image of `width` × `height` pixels, the principal point a
+    /// few pixels off centre.
+    pub fn camera_model(self, width: u32, height: u32) -> CameraModel {
+        let scale = f64::from(width) / 1920.0;
+        let (focal_px, distortion) = match self {
+            Lens::PlumbBob => (
+                1000.0 * scale,
+                Distortion::PlumbBob {
+                    k1: -0.21,
+                    k2: 0.048,
+                    p1: 0.0006,
+                    p2: -0.0004,
+                    k3: 0.0,
+                },
+            ),
+            // Half the width at θ_d = 75°.
+            Lens::Fisheye => (
+                0.5 * f64::from(width) / 75f64.to_radians(),
+                Distortion::Equidistant {
+                    k1: -0.02,
+                    k2: 0.003,
+                    k3: 0.0,
+                    k4: 0.0,
+                },
+            ),
+        };
+        CameraModel {
+            width,
+            height,
+            fx: focal_px,
+            fy: focal_px,
+            cx: 0.5 * (f64::from(width) - 1.0) + 4.0 * scale,
+            cy: 0.5 * (f64::from(height) - 1.0) - 3.0 * scale,
+            distortion,
+        }
     }
+}
+
+/// The synthetic camera of [`Lens::PlumbBob`].
+pub fn camera_model(width: u32, height: u32) -> CameraModel {
+    Lens::PlumbBob.camera_model(width, height)
 }
 
 /// The optical frame's axes in `base_link` when the camera looks straight ahead: optical x (right)
@@ -236,7 +273,9 @@ pub fn synthesize(options: &SynthOptions) -> SyntheticScan {
     };
     let sweep = lidar::simulate_sweep(&scene, &options.lidar, &base_from_lidar, &sweep_options);
 
-    let model = camera_model(options.image_width, options.image_height);
+    let model = options
+        .lens
+        .camera_model(options.image_width, options.image_height);
     let render_options = render::RenderOptions {
         supersampling: options.supersampling,
         shadows: options.shadows,

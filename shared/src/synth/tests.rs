@@ -235,6 +235,27 @@ fn expected_colour(
     Some(linear.to_array().map(render::linear_to_srgb_levels))
 }
 
+/// Every `step`-th lidar point that hit a facade: its primitive and its position, lidar frame.
+fn facade_points_in_lidar(
+    synthetic: &SyntheticScan,
+    step: usize,
+) -> impl Iterator<Item = (PrimitiveId, DVec3)> + '_ {
+    synthetic
+        .scan
+        .lidar
+        .positions_m
+        .iter()
+        .zip(&synthetic.lidar_primitive_ids)
+        .step_by(step)
+        .filter(|(_, id)| matches!(synthetic.scene.primitive(**id), Some(Primitive::Facade(_))))
+        .map(|(p, id)| {
+            (
+                *id,
+                DVec3::new(f64::from(p[0]), f64::from(p[1]), f64::from(p[2])),
+            )
+        })
+}
+
 /// For lidar points on facades that the camera sees, where the facade's colour is uniform over a
 /// few pixels around the point (so that texture edges do not count): the fraction whose pixel
 /// (the point projected with `camera_from_lidar`) has the scene's colour at that point within the
@@ -248,19 +269,7 @@ fn facade_colour_agreement(
     let world_from_camera = synthetic.base_from_lidar.compose(&truth.inverse());
     let camera_centre = world_from_camera.translation_m;
     let (mut compared, mut agreeing) = (0, 0);
-    for (i, p) in synthetic
-        .scan
-        .lidar
-        .positions_m
-        .iter()
-        .enumerate()
-        .step_by(5)
-    {
-        let id = synthetic.lidar_primitive_ids[i];
-        if !matches!(synthetic.scene.primitive(id), Some(Primitive::Facade(_))) {
-            continue;
-        }
-        let point_in_lidar = DVec3::new(f64::from(p[0]), f64::from(p[1]), f64::from(p[2]));
+    for (id, point_in_lidar) in facade_points_in_lidar(synthetic, 5) {
         let point_in_world = synthetic.base_from_lidar.transform_point(point_in_lidar);
         let Some(expected) = expected_colour(&synthetic.scene, camera_centre, point_in_world, id)
         else {
@@ -317,66 +326,60 @@ fn facade_colour_agreement(
 
 #[test]
 fn the_truth_projects_facade_points_onto_their_own_colour() {
-    // No supersampling: each pixel is the one ray through its centre, plus noise.
-    let options = SynthOptions {
-        supersampling: Supersampling::Off,
-        ..small(LidarPreset::Hdl64, 1, 960, 600)
-    };
-    let synthetic = synthesize(&options);
-    let truth = synthetic.truth[0].camera_from_lidar;
-    let (agreement, compared) = facade_colour_agreement(&synthetic, &truth);
-    assert!(compared > 150, "only {compared} facade points in view");
-    assert!(
-        agreement > 0.97,
-        "with the truth only {agreement:.3} of {compared} facade points match their colour"
-    );
-    let guess = synthetic.scan.cameras[0].camera_from_lidar_guess;
-    let (agreement_guess, _) = facade_colour_agreement(&synthetic, &guess);
-    assert!(
-        agreement_guess < 0.5,
-        "the wrong guess matches {agreement_guess:.2} of the points (the truth {agreement:.2})"
-    );
-
-    // And geometrically: the pixel's own ray meets the scene where the lidar point is.
-    let camera = &synthetic.scan.cameras[0];
-    let world_from_camera = synthetic.base_from_lidar.compose(&truth.inverse());
-    let mut misses_m = Vec::new();
-    for (i, p) in synthetic
-        .scan
-        .lidar
-        .positions_m
-        .iter()
-        .enumerate()
-        .step_by(11)
-    {
-        if !matches!(
-            synthetic.scene.primitive(synthetic.lidar_primitive_ids[i]),
-            Some(Primitive::Facade(_))
-        ) {
-            continue;
-        }
-        let point_in_lidar = DVec3::new(f64::from(p[0]), f64::from(p[1]), f64::from(p[2]));
-        let Some(pixel) = camera.model.project(truth.transform_point(point_in_lidar)) else {
-            continue;
+    // Through both lenses: the fisheye's image must be as true to the scene as the other's.
+    for lens in [Lens::PlumbBob, Lens::Fisheye] {
+        // No supersampling: each pixel is the one ray through its centre, plus noise.
+        let options = SynthOptions {
+            supersampling: Supersampling::Off,
+            lens,
+            ..small(LidarPreset::Hdl64, 1, 960, 600)
         };
-        if !camera.model.contains_pixel(pixel) {
-            continue;
+        let synthetic = synthesize(&options);
+        let truth = synthetic.truth[0].camera_from_lidar;
+        let (agreement, compared) = facade_colour_agreement(&synthetic, &truth);
+        assert!(
+            compared > 150,
+            "{lens:?}: only {compared} facade points in view"
+        );
+        assert!(
+            agreement > 0.97,
+            "{lens:?}: with the truth only {agreement:.3} of {compared} facade points match their colour"
+        );
+        let guess = synthetic.scan.cameras[0].camera_from_lidar_guess;
+        let (agreement_guess, _) = facade_colour_agreement(&synthetic, &guess);
+        assert!(
+            agreement_guess < 0.5,
+            "{lens:?}: the wrong guess matches {agreement_guess:.2} of the points (the truth {agreement:.2})"
+        );
+
+        // And geometrically: the pixel's own ray meets the scene where the lidar point is.
+        let camera = &synthetic.scan.cameras[0];
+        let world_from_camera = synthetic.base_from_lidar.compose(&truth.inverse());
+        let mut misses_m = Vec::new();
+        for (_, point_in_lidar) in facade_points_in_lidar(&synthetic, 11) {
+            let Some(pixel) = camera.model.project(truth.transform_point(point_in_lidar)) else {
+                continue;
+            };
+            if !camera.model.contains_pixel(pixel) {
+                continue;
+            }
+            let ray = world_from_camera.transform_vector(camera.model.unproject(pixel).unwrap());
+            let hit = synthetic
+                .scene
+                .intersect(world_from_camera.translation_m, ray)
+                .unwrap();
+            misses_m.push(
+                (hit.point - synthetic.base_from_lidar.transform_point(point_in_lidar)).length(),
+            );
         }
-        let ray = world_from_camera.transform_vector(camera.model.unproject(pixel).unwrap());
-        let hit = synthetic
-            .scene
-            .intersect(world_from_camera.translation_m, ray)
-            .unwrap();
-        misses_m
-            .push((hit.point - synthetic.base_from_lidar.transform_point(point_in_lidar)).length());
+        misses_m.sort_by(f64::total_cmp);
+        let median_m = misses_m[misses_m.len() / 2];
+        assert!(
+            misses_m.len() > 500 && median_m < 0.03,
+            "{lens:?}: median {median_m} m over {} points",
+            misses_m.len()
+        );
     }
-    misses_m.sort_by(f64::total_cmp);
-    let median_m = misses_m[misses_m.len() / 2];
-    assert!(
-        misses_m.len() > 500 && median_m < 0.03,
-        "median {median_m} m over {} points",
-        misses_m.len()
-    );
 }
 
 #[test]
