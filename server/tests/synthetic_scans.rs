@@ -4,6 +4,7 @@
 mod common;
 
 use std::io::Cursor;
+use std::path::PathBuf;
 use std::process::Command;
 
 use serde_json::Value;
@@ -56,20 +57,22 @@ fn a_synthetic_scan_round_trips_through_mcap() {
     }
 }
 
-#[test]
-fn synth_then_inspect_and_mesh_on_the_command_line() {
-    let dir = common::temp_dir("synth-cli");
+/// `xrcal synth --lidar vlp16 --seed SEED [extra] --out DIR/scan.mcap`, then `xrcal inspect --json`
+/// on it: the folder, the scan's `truth.json` and what inspect printed.
+fn synth_and_inspect(dir_name: &str, seed: &str, extra: &[&str]) -> (PathBuf, Value, Value) {
+    let dir = common::temp_dir(dir_name);
     let scan = dir.join("scan.mcap");
     let xrcal = env!("CARGO_BIN_EXE_xrcal");
     let status = Command::new(xrcal)
-        .args(["synth", "--lidar", "vlp16", "--seed", "5", "--out"])
+        .args(["synth", "--lidar", "vlp16", "--seed", seed])
+        .args(extra)
+        .arg("--out")
         .arg(&scan)
         .status()
         .unwrap();
     assert!(status.success());
     let truth: Value =
         serde_json::from_slice(&std::fs::read(dir.join("truth.json")).unwrap()).unwrap();
-
     let out = Command::new(xrcal)
         .arg("inspect")
         .arg(&scan)
@@ -81,7 +84,31 @@ fn synth_then_inspect_and_mesh_on_the_command_line() {
         "{}",
         String::from_utf8_lossy(&out.stderr)
     );
-    let inspected: Value = serde_json::from_slice(&out.stdout).unwrap();
+    (dir, truth, serde_json::from_slice(&out.stdout).unwrap())
+}
+
+#[test]
+fn synth_fisheye_writes_an_equidistant_camera_that_inspect_decodes() {
+    let (_, truth, inspected) = synth_and_inspect("synth-fisheye", "2", &["--fisheye"]);
+    assert_eq!(truth["cameras"][0]["distortion_model"], "equidistant");
+    let intrinsics = &inspected["cameras"][0]["intrinsics"];
+    assert_eq!(
+        intrinsics["distortion"]["model"], "equidistant",
+        "{intrinsics}"
+    );
+    // 150° across 1920 px: fx = 960 px / 75°.
+    let fx = intrinsics["fx"].as_f64().unwrap();
+    assert!(
+        (fx - 960.0 / 75f64.to_radians()).abs() < 1e-6,
+        "{intrinsics}"
+    );
+}
+
+#[test]
+fn synth_then_inspect_and_mesh_on_the_command_line() {
+    let (dir, truth, inspected) = synth_and_inspect("synth-cli", "5", &[]);
+    let scan = dir.join("scan.mcap");
+    let xrcal = env!("CARGO_BIN_EXE_xrcal");
     assert_eq!(inspected["lidar"]["points"], truth["points"]);
     assert_eq!(
         inspected["cameras"][0]["name"],
