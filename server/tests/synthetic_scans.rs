@@ -96,7 +96,7 @@ fn synth_fisheye_writes_an_equidistant_camera_that_inspect_decodes() {
         intrinsics["distortion"]["model"], "equidistant",
         "{intrinsics}"
     );
-    // 150° across 1920 px: fx = 960 px / 75°.
+    // The distorted angle θ_d reaches 75° at the image edge: fx = 960 px / 75° (in radians).
     let fx = intrinsics["fx"].as_f64().unwrap();
     assert!(
         (fx - 960.0 / 75f64.to_radians()).abs() < 1e-6,

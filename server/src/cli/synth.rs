@@ -24,7 +24,7 @@ pub(crate) struct SynthArgs {
     /// Omit the `ring` field, as KITTI does.
     #[arg(long)]
     no_ring: bool,
-    /// A fisheye camera (`equidistant`, about 150° across) instead of the `plumb_bob` one.
+    /// A fisheye camera (`equidistant`, about 155° across) instead of the `plumb_bob` one.
     #[arg(long)]
     fisheye: bool,
 }

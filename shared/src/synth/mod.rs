@@ -177,11 +177,11 @@ pub fn perturb(camera_from_lidar: &RigidTransform, seed: u64) -> RigidTransform 
 /// The synthetic camera's lens.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub enum Lens {
-    /// fx = fy = 1000 px at 1920 px width (scaled with the width, about 88° across), moderate
-    /// barrel distortion (`plumb_bob`).
+    /// fx = fy = 1000 px at 1920 px width (scaled with the width), moderate barrel distortion
+    /// (`plumb_bob`): about 100° across.
     #[default]
     PlumbBob,
-    /// A fisheye (`equidistant`, Kannala–Brandt) that spans about 150° across the image width.
+    /// A fisheye (`equidistant`, Kannala–Brandt) that spans about 155° across the image width.
     Fisheye,
 }
 
