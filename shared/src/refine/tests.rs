@@ -77,9 +77,9 @@ fn from_a_start_one_degree_and_ten_centimetres_off_the_rotation_improves() {
         );
         let before = PoseError::between(&start, &truth);
         let after = PoseError::between(&outcome.camera_from_lidar, &truth);
-        // Through the fisheye (4/3 the pinhole's degrees per pixel at the centre, more towards
-        // the rim), seeds 5–12 end a median 0.26° off (the pinhole 0.23°), but this one 0.61°:
-        // there only improvement and an honest radius (1.17°, rival minima) are asked.
+        // Through the fisheye (1.36 times the other lens' degrees per pixel at the centre, more
+        // towards the rim), seeds 5–12 end a median 0.26° off (the other lens 0.23°), but this one
+        // 0.61°: there only improvement and an honest radius (1.17°, rival minima) are asked.
         let is_halved = after.rotation_deg() < 0.5 * before.rotation_deg();
         let is_improved_within_radius = after.rotation_deg() < before.rotation_deg()
             && after.rotation_deg() <= outcome.uncertainty.rotation_deg;
