@@ -47,8 +47,9 @@ pub struct LidarEdge {
     pub point_in_lidar: DVec3,
     /// A short vector along the edge, when linked to neighbouring edges.
     pub tangent_in_lidar: Option<DVec3>,
-    /// A short vector across the edge (from the near towards the far or the other side), used for
-    /// the direction when there is no tangent.
+    /// The sampling gap the edge lies in: from the near beam to the far beam at the near range
+    /// (depth edges), or from one neighbour to the other (reflectance). It gives the direction
+    /// across the edge when there is no tangent, and the gap's width.
     pub probe_in_lidar: DVec3,
     /// Which rule found it.
     pub kind: EdgeKind,
@@ -66,7 +67,8 @@ pub struct LidarEdgeParams {
     pub max_range_m: f64,
     /// Smallest range jump that is a depth edge, metres.
     pub depth_jump_min_m: f64,
-    /// Smallest range jump relative to the near range.
+    /// Smallest range jump relative to the near range. 0 by default: a car a metre in front of
+    /// a wall 15 m away is a silhouette the image shows, and 0.1 dropped such edges.
     pub depth_jump_min_ratio: f64,
     /// Along the near surface, neighbouring ranges differ by at most this fraction of the jump.
     pub continuity_fraction: f64,
@@ -102,7 +104,7 @@ impl Default for LidarEdgeParams {
             min_range_m: 1.0,
             max_range_m: 80.0,
             depth_jump_min_m: 0.3,
-            depth_jump_min_ratio: 0.1,
+            depth_jump_min_ratio: 0.0,
             continuity_fraction: 0.3,
             near_support_points: 3,
             silhouette_fraction: 0.35,

@@ -5,7 +5,8 @@
 //! **Method.** Depth and reflectance edges of the lidar points ([`features`]) are projected into
 //! the image and pulled onto the image's edges of the same orientation ([`image`]: Canny-like
 //! edges, four orientation channels, a Euclidean distance transform and a blurred "soft" edge map
-//! per channel). Points the camera cannot see, because a nearer surface hides them from its viewpoint,
+//! per channel); a distance inside the central part of the lidar's sampling gap costs nothing
+//! ([`RefineOptions::sampling_gap_dead_zone`]). Points the camera cannot see, because a nearer surface hides them from its viewpoint,
 //! do not vote ([`visibility`]). The objective ([`solver`]) is a negative log-likelihood: a robust
 //! (Geman–McClure) edge-distance term whose weight accounts for the correlation of neighbouring edge
 //! points, the normalised information distance between lidar reflectance and image grey level
@@ -179,6 +180,13 @@ pub struct RefineOptions {
     /// Count the spread of the other minima found, weighted by their likelihood relative to the
     /// best, as the scene's uncertainty.
     pub rival_minima: bool,
+    /// The central fraction of an edge's sampling gap (between the two lidar samples that found
+    /// it, across the edge, as projected) within which the distance to the image edge costs
+    /// nothing (0: none); the zone's half-width is at most the last robust scale. The edge lies
+    /// somewhere in that gap (on KITTI, edges across rings have gaps of about 5 px), so a
+    /// shorter distance is no evidence; without the cap, a sparse scanner's gaps (about 30 px
+    /// on nuScenes) would flatten the loss's basin.
+    pub sampling_gap_dead_zone: f64,
     /// The intensity term (NID) uses at most this many points.
     pub nid_max_points: usize,
     /// Refuse with fewer lidar edge points in view.
@@ -219,6 +227,7 @@ impl Default for RefineOptions {
             fine_grid_translation_m: 0.06,
             fine_grid_keep: 3,
             rival_minima: true,
+            sampling_gap_dead_zone: 0.5,
             nid_max_points: 5000,
             min_edges_in_view: 60,
             confidence: 0.9,
@@ -1088,6 +1097,7 @@ impl Context<'_> {
         let zbuffer = visibility::ZBuffer::build(moved.iter(), camera, cell_px);
         let block_px = (self.options.block_px * level.scale).max(4.0);
         let blocks_per_row = (f64::from(camera.width) / block_px).ceil() as u32 + 1;
+        let max_dead_zone_px = self.options.robust_scales_px.last().copied().unwrap_or(2.0);
         let mut samples = Vec::with_capacity(self.edges.len() / 4);
         for e in self.edges {
             let p = delta.transform_point(e.q);
@@ -1109,6 +1119,11 @@ impl Context<'_> {
             let Some(normal) = normal.filter(|n| n.length_squared() > 1e-12) else {
                 continue;
             };
+            // The probe spans the sampling gap (near beam to far beam, or neighbour to
+            // neighbour): its extent across the edge, projected.
+            let gap_px = camera
+                .project(p + delta.transform_vector(e.probe))
+                .map_or(0.0, |other| (other - uv).dot(normal.normalize()).abs());
             let block = ((uv.y + 0.5) / block_px) as u32 * blocks_per_row
                 + ((uv.x + 0.5) / block_px) as u32;
             // Points in cluttered image regions can match almost anything: they count less.
@@ -1118,6 +1133,8 @@ impl Context<'_> {
                 channel: channel_of_normal(normal.x, normal.y) as u8,
                 weight: e.weight / (1.0 + clutter * clutter),
                 block,
+                dead_zone_px: (0.5 * self.options.sampling_gap_dead_zone * gap_px)
+                    .min(max_dead_zone_px),
             });
         }
         // Each block weighs at most 1: a dense structure (a guard rail, a hedge) does not outvote

@@ -9,8 +9,10 @@
 //! The objective is a negative log-likelihood:
 //! - edges: `s · Σ wᵢ ρ(dᵢ)` where `dᵢ` is the distance (pixels) from the projected lidar edge to
 //!   the line through the nearest image edge of its orientation channel (along that edge's normal:
-//!   point-to-line, sub-pixel), `ρ` the Geman–McClure loss, and `s`
-//!   one over the edge noise variance times the correlation inflation (nearby edge points are not
+//!   point-to-line, sub-pixel), less a dead zone (the edge lies somewhere in the gap between
+//!   the two lidar samples that found it, so a distance inside the gap's central part costs
+//!   nothing: [`EdgeSample::dead_zone_px`]), `ρ` the Geman–McClure loss, and `s` one over the
+//!   edge noise variance times the correlation inflation (nearby edge points are not
 //!   independent);
 //! - anchors: `½ Σ |π(delta · qₖ) − uvₖ|² / σₖ²`, in full-resolution pixels;
 //! - the start prior: `½ |ω / σ_ω|² + ½ |v / σ_v|²`.
@@ -39,6 +41,9 @@ pub(crate) struct EdgeSample {
     pub weight: f64,
     /// The image block it lies in at the level's reference pose (for correlation and bootstrap).
     pub block: u32,
+    /// Distances up to this (pixels of the level) cost nothing, longer ones count beyond it.
+    /// The Gauss–Newton information stays that of the plain distance.
+    pub dead_zone_px: f64,
 }
 
 /// An anchor prepared for the cost.
@@ -199,6 +204,16 @@ pub(crate) fn apply_step(delta: &RigidTransform, step: &Vec6) -> RigidTransform 
     pose_of(step).compose(delta)
 }
 
+/// The part of the signed distance `r` beyond the dead zone `±dead_zone` (0 inside it).
+#[inline]
+fn beyond_dead_zone(r: f64, dead_zone: f64) -> f64 {
+    if r.abs() <= dead_zone {
+        0.0
+    } else {
+        r - dead_zone.copysign(r)
+    }
+}
+
 /// The row `[p × ∂r/∂p, ∂r/∂p]` of the Jacobian of a residual `r(p)` w.r.t. the parameters.
 #[inline]
 fn jacobian_row(p: DVec3, dr_dp: DVec3) -> Vec6 {
@@ -280,6 +295,7 @@ impl Problem<'_> {
                 continue;
             };
             e.num_in_view += 1;
+            let r = beyond_dead_zone(r, s.dead_zone_px);
             let (loss, irls) = self.robust(r);
             edge_sum += s.weight * loss;
             if let Some(dr_dp) = dr_dp {
@@ -428,5 +444,20 @@ pub(crate) fn minimise(
     Minimum {
         delta: current,
         iterations,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::beyond_dead_zone;
+
+    #[test]
+    fn distances_inside_the_dead_zone_are_free_and_longer_ones_count_beyond_it() {
+        assert_eq!(beyond_dead_zone(1.0, 1.25), 0.0);
+        assert_eq!(beyond_dead_zone(-1.25, 1.25), 0.0);
+        assert!((beyond_dead_zone(3.0, 1.25) - 1.75).abs() < 1e-12);
+        assert!((beyond_dead_zone(-3.0, 1.25) + 1.75).abs() < 1e-12);
+        // No zone: the distance itself.
+        assert_eq!(beyond_dead_zone(-0.4, 0.0), -0.4);
     }
 }

@@ -3,7 +3,9 @@
 
 use glam::DVec3;
 
-use super::{RefineInput, RefineOptions, RefineOutcome, refine};
+use super::{
+    EdgeKind, LidarEdgeParams, RefineInput, RefineOptions, RefineOutcome, lidar_edges, refine,
+};
 use crate::eval::{PoseError, perturbed_start};
 use crate::pose::RigidTransform;
 use crate::scan::{PointCloud, RgbImage};
@@ -34,6 +36,56 @@ fn refine_from(synthetic: &SyntheticScan, start: RigidTransform) -> RefineOutcom
         },
         &RefineOptions::default(),
     )
+}
+
+/// The dead zone ([`RefineOptions::sampling_gap_dead_zone`]) is sized by each edge's probe,
+/// which must span the sampling gap the edge lies in: between two neighbouring rings' spacings
+/// across rings (the nearest point of the next ring is up to 1.5 azimuth steps aside), one
+/// azimuth step along a ring.
+#[test]
+fn an_edges_probe_spans_the_sampling_gap_it_lies_in() {
+    let synthetic = street_through(Lens::PlumbBob, 5);
+    let edges = lidar_edges(&synthetic.scan.lidar, &LidarEdgeParams::default());
+    let mut elevations_rad = LidarPreset::Hdl64.model().elevations_rad;
+    elevations_rad.sort_by(f64::total_cmp);
+    let spacings_rad: Vec<f64> = elevations_rad.windows(2).map(|w| w[1] - w[0]).collect();
+    let narrowest_rad = spacings_rad.iter().copied().fold(f64::INFINITY, f64::min);
+    let widest_rad = spacings_rad.iter().copied().fold(0.0, f64::max);
+    let azimuth_rad = edges.azimuth_step_rad;
+    let gaps_rad = |kind: EdgeKind| -> Vec<f64> {
+        edges
+            .edges
+            .iter()
+            .filter(|e| e.kind == kind)
+            .map(|e| {
+                let p = e.point_in_lidar;
+                p.angle_between(p + e.probe_in_lidar)
+            })
+            .collect()
+    };
+    let across = gaps_rad(EdgeKind::DepthAcrossRings);
+    assert!(
+        across.len() >= 20,
+        "only {} edges across rings",
+        across.len()
+    );
+    let widest_across_rad = widest_rad.hypot(1.5 * azimuth_rad);
+    for gap_rad in &across {
+        assert!(
+            (0.95 * narrowest_rad..=1.05 * widest_across_rad).contains(gap_rad),
+            "an edge across rings spans {gap_rad:.5} rad: ring spacings are \
+             {narrowest_rad:.5}–{widest_rad:.5} rad"
+        );
+    }
+    let mut along = gaps_rad(EdgeKind::DepthAlongRing);
+    assert!(along.len() >= 20, "only {} edges along rings", along.len());
+    along.sort_by(f64::total_cmp);
+    let median_rad = along[along.len() / 2];
+    assert!(
+        (median_rad / azimuth_rad - 1.0).abs() < 0.2,
+        "edges along rings span a median {median_rad:.5} rad, the azimuth step is \
+         {azimuth_rad:.5} rad"
+    );
 }
 
 #[test]
