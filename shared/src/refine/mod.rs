@@ -6,13 +6,13 @@
 //! the image and pulled onto the image's edges of the same orientation ([`image`]: Canny-like
 //! edges, four orientation channels, a Euclidean distance transform and a blurred "soft" edge map
 //! per channel); a distance inside the central part of the lidar's sampling gap costs nothing
-//! ([`RefineOptions::sampling_gap_dead_zone`]). Points the camera cannot see, because a nearer surface hides them from its viewpoint,
-//! do not vote ([`visibility`]). The objective ([`solver`]) is a negative log-likelihood: a robust
-//! (Geman–McClure) edge-distance term whose weight accounts for the correlation of neighbouring edge
-//! points, the normalised information distance between lidar reflectance and image grey level
-//! ([`RefineOptions::nid_weight`]), the anchors' reprojection errors, and a prior that keeps the
-//! pose near the start. It is
-//! minimised coarse to fine by Levenberg–Marquardt (the robust scale shrinking stage by stage)
+//! ([`RefineOptions::sampling_gap_dead_zone`]). Points the camera cannot see, because a nearer
+//! surface hides them from its viewpoint, do not vote ([`visibility`]). The objective
+//! ([`solver`]) is a negative log-likelihood: a robust (Geman–McClure) edge-distance term whose
+//! weight accounts for the correlation of neighbouring edge points, the normalised information
+//! distance between lidar reflectance and image grey level ([`RefineOptions::nid_weight`]), the
+//! anchors' reprojection errors, and a prior that keeps the pose near the start. It is minimised
+//! coarse to fine by Levenberg–Marquardt (the robust scale shrinking stage by stage)
 //! from the start and from the best rotation of a grid search on the intensity term, and at the
 //! final scale alone from the best poses of a rotation grid on the final objective itself, run
 //! at the start and at the start moved sideways and up/down ([`RefineOptions::fine_grid_step_deg`]):

@@ -343,13 +343,15 @@ fn the_truth_projects_facade_points_onto_their_own_colour() {
         );
         assert!(
             agreement > 0.97,
-            "{lens:?}: with the truth only {agreement:.3} of {compared} facade points match their colour"
+            "{lens:?}: with the truth only {agreement:.3} of {compared} facade points match \
+             their colour"
         );
         let guess = synthetic.scan.cameras[0].camera_from_lidar_guess;
         let (agreement_guess, _) = facade_colour_agreement(&synthetic, &guess);
         assert!(
             agreement_guess < 0.5,
-            "{lens:?}: the wrong guess matches {agreement_guess:.2} of the points (the truth {agreement:.2})"
+            "{lens:?}: the wrong guess matches {agreement_guess:.2} of the points (the truth \
+             {agreement:.2})"
         );
 
         // And geometrically: the pixel's own ray meets the scene where the lidar point is.
