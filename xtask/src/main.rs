@@ -46,8 +46,25 @@ fn target_dir(root: &Path) -> PathBuf {
     std::env::var_os("CARGO_TARGET_DIR").map_or_else(|| root.join("target"), PathBuf::from)
 }
 
+/// The steps run so far and when each began, so `test` can print where the time went.
+static STEPS: std::sync::Mutex<Vec<(String, std::time::Instant)>> =
+    std::sync::Mutex::new(Vec::new());
+
 fn step(title: &str) {
     eprintln!("\n==> {title}");
+    if let Ok(mut steps) = STEPS.lock() {
+        steps.push((title.to_owned(), std::time::Instant::now()));
+    }
+}
+
+/// Prints each step's wall time (a step ends where the next begins).
+fn print_step_times(finished: std::time::Instant) {
+    let Ok(steps) = STEPS.lock() else { return };
+    eprintln!("\nstep times:");
+    for (i, (title, began)) in steps.iter().enumerate() {
+        let ended = steps.get(i + 1).map_or(finished, |(_, next)| *next);
+        eprintln!("  {:>7.1} s  {title}", (ended - *began).as_secs_f64());
+    }
 }
 
 /// Runs a command, inheriting stdio, failing on a non-zero exit.
@@ -257,10 +274,14 @@ fn test(root: &Path, extra: &[String]) -> anyhow::Result<()> {
         "warnings",
     ]))?;
     build_web(root, true)?;
-    step("tests");
-    let mut tests = cargo();
-    tests.args(["test", "--workspace"]).args(extra);
-    run(&mut tests)?;
+    // Built apart from running, so the step times show compile and test time separately.
+    step("tests: build");
+    run(cargo()
+        .args(["test", "--workspace", "--no-run"])
+        .args(extra))?;
+    step("tests: run");
+    run(cargo().args(["test", "--workspace"]).args(extra))?;
+    print_step_times(std::time::Instant::now());
     eprintln!(
         "\nall checks passed in {:.0} s",
         started.elapsed().as_secs_f64()
