@@ -3,9 +3,9 @@
 //! The WGSL files are the one source of truth (wgpu runs them natively on the server); the browser
 //! gets naga's translation, so a shader is never written twice. For each file and each of its entry
 //! points this writes `<stem>.<entry point>.glsl` into `OUT_DIR` (to read when debugging) and
-//! `glsl_shaders.rs`, which `src/shaders.rs` includes: one `GlslProgram` constant per file with
-//! the sources and the names the WebGL code binds by (uniform blocks are named per stage, samplers
-//! have no layout bindings in ES 3.00; see TOOLCHAIN.md).
+//! `glsl_shaders.rs`, which `src/render/shaders.rs` includes: one `GlslProgram` constant per file
+//! with the sources and the names the WebGL code binds by (uniform blocks are named per stage,
+//! samplers have no layout bindings in ES 3.00; see TOOLCHAIN.md).
 //!
 //! A shader that does not parse or validate fails the build with naga's diagnostic.
 

@@ -18,16 +18,16 @@ use xrcal_shared::pose::PoseMatrix;
 use xrcal_shared::protocol::ServerFrame;
 use xrcal_shared::render::PointColorMode;
 
-use crate::calibration::Calibration;
-use crate::frame_cost::{FrameCost, FrameTimer, Phase};
-use crate::geometry::{
+use crate::input::interaction::{Dof, OrbitView, Ray};
+use crate::net::{Api, decode_image};
+use crate::render::geometry::{
     LineVertex, anchor_color, far_plane_corners, frame_from_pixel, hud_clip_from_pixel, image_quad,
     overlay_points, push_anchor, push_frustum, push_lidar_model,
 };
-use crate::interaction::{Dof, OrbitView, Ray};
-use crate::net::{Api, decode_image};
-use crate::panel::{Action, PanelContent};
-use crate::renderer::{Renderer, ViewDraw};
+use crate::render::renderer::{Renderer, ViewDraw};
+use crate::session::calibration::Calibration;
+use crate::ui::frame_cost::{FrameCost, FrameTimer, Phase};
+use crate::ui::panel::{Action, PanelContent};
 
 /// Nudge steps the person picks from with `[` and `]`: (rotation degrees, translation metres).
 pub const NUDGE_STEPS: [(f64, f64); 4] = [(0.01, 0.001), (0.1, 0.01), (0.5, 0.05), (2.0, 0.2)];
@@ -288,7 +288,7 @@ impl App {
     }
 
     /// The camera image on the frustum's far plane.
-    pub fn image_quad(&self) -> [crate::geometry::QuadVertex; 6] {
+    pub fn image_quad(&self) -> [crate::render::geometry::QuadVertex; 6] {
         image_quad(&far_plane_corners(
             &self.calibration.camera,
             &self.calibration.pose(),
@@ -663,15 +663,16 @@ fn install_desktop_input(app: &AppRef) -> Result<(), JsValue> {
                     // About 1 mrad per pixel: the image slides with the pointer.
                     let k = 0.001 * fine;
                     let pose = this.calibration.pose();
-                    let turned = crate::interaction::nudge(&pose, Dof::Yaw, delta.x * k);
-                    let turned = crate::interaction::nudge(&turned, Dof::Pitch, -delta.y * k);
+                    let turned = crate::input::interaction::nudge(&pose, Dof::Yaw, delta.x * k);
+                    let turned =
+                        crate::input::interaction::nudge(&turned, Dof::Pitch, -delta.y * k);
                     this.calibration.ask_pose(&turned);
                 }
                 DragMode::TranslateCamera => {
                     let k = 0.002 * fine;
                     let pose = this.calibration.pose();
-                    let moved = crate::interaction::nudge(&pose, Dof::X, delta.x * k);
-                    let moved = crate::interaction::nudge(&moved, Dof::Y, delta.y * k);
+                    let moved = crate::input::interaction::nudge(&pose, Dof::X, delta.x * k);
+                    let moved = crate::input::interaction::nudge(&moved, Dof::Y, delta.y * k);
                     this.calibration.ask_pose(&moved);
                 }
             }
@@ -800,6 +801,6 @@ pub fn handle_key(app: &AppRef, key: &str, ctrl: bool) -> bool {
 }
 
 /// Changes a layer toggle.
-pub fn toggle(app: &AppRef, change: impl FnOnce(&mut crate::calibration::Layers)) {
+pub fn toggle(app: &AppRef, change: impl FnOnce(&mut crate::session::calibration::Layers)) {
     change(&mut app.borrow_mut().calibration.layers);
 }

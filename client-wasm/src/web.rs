@@ -11,8 +11,8 @@ use xrcal_shared::render::{ClipConvention, NormalizedWindow, OcclusionBias};
 
 use crate::app::{App, AppRef, handle_key, submit};
 use crate::net::Api;
-use crate::panel::Action;
-use crate::renderer::{Renderer, ViewDraw};
+use crate::render::renderer::{Renderer, ViewDraw};
+use crate::ui::panel::Action;
 
 /// A running calibration client.
 #[wasm_bindgen]

@@ -4,7 +4,7 @@
 //! world (the lidar and everything with it), the right trigger places an anchor where its ray
 //! meets the surface or presses a panel button, A toggles precision, B undoes, the right stick
 //! nudges yaw/pitch, the left stick turns (x) and scales (y) the world. Every pose change goes
-//! through the anchor solver ([`crate::calibration::Calibration::ask_pose`]).
+//! through the anchor solver ([`crate::session::calibration::Calibration::ask_pose`]).
 
 use std::cell::RefCell;
 use std::rc::Rc;
@@ -22,11 +22,11 @@ use web_sys::{
 use xrcal_shared::pose::RigidTransform;
 
 use crate::app::{App, AppRef, PRECISION_SCALE, now_ms};
-use crate::frame_cost::{FrameTimer, Phase};
-use crate::geometry::{QuadVertex, image_quad, push_segment};
-use crate::interaction::{Dof, Grab, Ray, WorldPlacement, nudge};
-use crate::panel::Action;
-use crate::text;
+use crate::input::interaction::{Dof, Grab, Ray, WorldPlacement, nudge};
+use crate::render::geometry::{QuadVertex, image_quad, push_segment};
+use crate::render::text;
+use crate::ui::frame_cost::{FrameTimer, Phase};
+use crate::ui::panel::Action;
 
 /// The panel's texture size, pixels.
 const PANEL_PX: [u32; 2] = [640, 448];

@@ -8,7 +8,7 @@ use web_sys::{
     WebGlShader, WebGlTexture,
 };
 
-use crate::shaders::{GlslProgram, GlslStage};
+use crate::render::shaders::{GlslProgram, GlslStage};
 
 /// A failure in WebGL set-up, with what the browser said.
 pub fn gl_error(what: &str, detail: impl std::fmt::Display) -> JsValue {

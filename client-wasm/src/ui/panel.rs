@@ -3,7 +3,7 @@
 
 use serde::Serialize;
 
-use crate::calibration::Calibration;
+use crate::session::calibration::Calibration;
 
 /// A panel button and what it does.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
@@ -79,7 +79,7 @@ pub struct PanelContent {
     /// The buttons, in order.
     pub buttons: Vec<Action>,
     /// The layer toggles (the page's checkboxes follow keyboard toggles).
-    pub layers: crate::calibration::Layers,
+    pub layers: crate::session::calibration::Layers,
 }
 
 /// The proposal's summary.

@@ -4,7 +4,7 @@
 
 use glam::DVec3;
 
-use crate::geometry::QuadVertex;
+use crate::render::geometry::QuadVertex;
 
 /// The characters the atlas holds, in cell order; others are drawn as `?`.
 pub const ATLAS_CHARS: &str = " !\"#$%&'()*+,-./0123456789:;<=>?@ABCDEFGHIJKLMNOPQRSTUVWXYZ[\\]^_`abcdefghijklmnopqrstuvwxyz{|}~°±…·×−";

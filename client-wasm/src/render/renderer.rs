@@ -14,12 +14,12 @@ use xrcal_shared::render::{
     PointColorMode, PointsUniform, ProjectionUniform, ViewUniform,
 };
 
-use crate::geometry::{LineVertex, QuadVertex};
-use crate::gl::{
+use crate::render::geometry::{LineVertex, QuadVertex};
+use crate::render::gl::{
     DepthTarget, Program, UniformBuffer, buffer_with, canvas_texture, float_attribute, gl_error,
     rgba_texture, write_buffer,
 };
-use crate::shaders;
+use crate::render::shaders;
 
 /// Where the camera does not see: a dark blue-grey, so projected image and holes read apart.
 pub const UNSEEN_COLOR: [f32; 4] = [0.23, 0.25, 0.32, 1.0];
@@ -187,7 +187,7 @@ impl Renderer {
         buffer_with(
             &gl,
             Gl::ARRAY_BUFFER,
-            bytemuck::cast_slice(&crate::geometry::pixel_quad(camera)),
+            bytemuck::cast_slice(&crate::render::geometry::pixel_quad(camera)),
             Gl::STATIC_DRAW,
         )?;
         float_attribute(&gl, 0, 3, quad_stride, 0);
@@ -349,7 +349,7 @@ impl Renderer {
     }
 
     /// Replaces the classic overlay's points (`[u, v, 0, value]`, see
-    /// [`crate::geometry::overlay_points`]); the colour ramp spans `0..value_max`.
+    /// [`crate::render::geometry::overlay_points`]); the colour ramp spans `0..value_max`.
     pub fn set_overlay_points(&mut self, points: &[[f32; 4]], value_max: f32) {
         write_buffer(
             &self.gl,
@@ -417,7 +417,7 @@ impl Renderer {
         gl.enable(Gl::DEPTH_TEST);
     }
 
-    /// The glyph atlas of the panel's text (drawn once, see [`crate::text`]).
+    /// The glyph atlas of the panel's text (drawn once, see [`crate::render::text`]).
     pub fn set_atlas(&mut self, canvas: &web_sys::HtmlCanvasElement) -> Result<(), JsValue> {
         let texture = canvas_texture(&self.gl, None, canvas)?;
         self.atlas_texture = Some(texture);

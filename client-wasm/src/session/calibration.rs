@@ -10,8 +10,8 @@ use xrcal_shared::mesh::{RayIndex, SurfaceMesh};
 use xrcal_shared::pose::{PoseMatrix, RigidTransform};
 use xrcal_shared::protocol::{Anchor, Edit, Proposal, ServerFrame, SessionModel};
 
-use crate::interaction::{Dof, PoseReadout, nudge};
-use crate::stream::EditStream;
+use crate::input::interaction::{Dof, PoseReadout, nudge};
+use crate::session::stream::EditStream;
 
 /// What is drawn.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]

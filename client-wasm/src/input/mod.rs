@@ -1,0 +1,4 @@
+//! Input: the geometry shared by desktop and XR input ([`interaction`]) — pure Rust, tested
+//! natively.
+
+pub mod interaction;
