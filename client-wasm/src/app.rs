@@ -1,6 +1,6 @@
-//! The running client in the page: loads the job, keeps the edit stream's WebSocket open (and
-//! reopens it), renders the desktop view every animation frame and turns mouse and keyboard
-//! into edits. XR (`xr.rs`) drives the same [`App`].
+//! The running client in the page: loads the job, opens the edit stream (its WebSocket and
+//! reconnects are in [`crate::net::socket`]), renders the desktop view every animation frame and
+//! turns mouse and keyboard into edits. XR (`xr.rs`) drives the same [`App`].
 
 use std::cell::RefCell;
 use std::rc::Rc;
@@ -9,17 +9,17 @@ use glam::DVec2;
 use wasm_bindgen::JsValue;
 use wasm_bindgen::prelude::*;
 use web_sys::{
-    HtmlCanvasElement, KeyboardEvent, MessageEvent, PointerEvent, WebGl2RenderingContext as Gl,
-    WebSocket, WheelEvent,
+    HtmlCanvasElement, KeyboardEvent, PointerEvent, WebGl2RenderingContext as Gl, WheelEvent,
 };
 use xrcal_shared::camera::CameraModel;
 use xrcal_shared::mesh::read_glb;
 use xrcal_shared::pose::PoseMatrix;
-use xrcal_shared::protocol::ServerFrame;
 use xrcal_shared::render::PointColorMode;
 
+use crate::browser::{js_error, now_ms, sleep_ms};
 use crate::input::interaction::{Dof, OrbitView, Ray};
-use crate::net::{Api, decode_image};
+use crate::net::socket::{EditSocket, connect};
+use crate::net::{Api, decode_image, routes};
 use crate::render::geometry::{
     LineVertex, anchor_color, far_plane_corners, frame_from_pixel, hud_clip_from_pixel, image_quad,
     overlay_points, push_anchor, push_frustum, push_lidar_model,
@@ -33,11 +33,6 @@ use crate::ui::panel::{Action, PanelContent};
 pub const NUDGE_STEPS: [(f64, f64); 4] = [(0.01, 0.001), (0.1, 0.01), (0.5, 0.05), (2.0, 0.2)];
 /// Hand and mouse motion in precision mode.
 pub const PRECISION_SCALE: f64 = 0.1;
-/// Frames whose CPU time is kept for the benchmark.
-/// The first reconnect comes this soon after a lost connection, milliseconds; later tries back
-/// off to at most [`MAX_RECONNECT_DELAY_MS`] (a refused or unreachable server is not hammered).
-const MIN_RECONNECT_DELAY_MS: i32 = 500;
-const MAX_RECONNECT_DELAY_MS: i32 = 10_000;
 /// Depth of the drawn frustum's far plane, metres.
 const FRUSTUM_DEPTH_M: f64 = 1.0;
 /// A press that moves less than this is a click (places an anchor), pixels.
@@ -72,7 +67,8 @@ pub struct App {
     pub job_id: String,
     /// The canvas drawn into.
     pub canvas: HtmlCanvasElement,
-    socket: Option<WebSocket>,
+    /// The edit stream's WebSocket and its reconnects.
+    pub socket: EditSocket,
     /// The desktop viewer.
     pub orbit: OrbitView,
     drag: Option<Drag>,
@@ -93,27 +89,10 @@ pub struct App {
     pub draw_calls_per_view: u32,
     /// Whether an XR session runs (the desktop loop then pauses).
     pub in_xr: bool,
-    /// Set once a reconnect is scheduled, so only one is.
-    reconnect_pending: bool,
-    /// The wait before the next reconnect: doubles per failed try up to
-    /// [`MAX_RECONNECT_DELAY_MS`], back to the minimum once the server sent its state.
-    reconnect_delay_ms: i32,
-    /// Connections opened so far.
-    pub connections: u32,
 }
 
 /// Shared handle to the [`App`].
 pub type AppRef = Rc<RefCell<App>>;
-
-pub fn now_ms() -> f64 {
-    web_sys::window()
-        .and_then(|w| w.performance())
-        .map_or(0.0, |p| p.now())
-}
-
-fn js_error(error: impl std::fmt::Display) -> JsValue {
-    JsValue::from_str(&error.to_string())
-}
 
 impl App {
     /// Loads job `job_id` (claiming it) and builds the renderer on `canvas`.
@@ -122,18 +101,18 @@ impl App {
         api: Api,
         job_id: String,
     ) -> Result<AppRef, JsValue> {
-        api.post(&format!("/jobs/{job_id}/claim"), None).await?;
-        let camera_json = api.get_text(&format!("/jobs/{job_id}/camera")).await?;
+        api.post(&routes::claim(&job_id), None).await?;
+        let camera_json = api.get_text(&routes::camera(&job_id)).await?;
         let camera: CameraModel = serde_json::from_str(&camera_json).map_err(js_error)?;
-        let initial_json = api.get_text(&format!("/jobs/{job_id}/initial")).await?;
+        let initial_json = api.get_text(&routes::initial(&job_id)).await?;
         #[derive(serde::Deserialize)]
         struct Initial {
             camera_from_lidar: PoseMatrix,
         }
         let initial: Initial = serde_json::from_str(&initial_json).map_err(js_error)?;
-        let glb = api.get_bytes(&format!("/jobs/{job_id}/mesh")).await?;
+        let glb = api.get_bytes(&routes::mesh(&job_id)).await?;
         let mesh = read_glb(&glb).map_err(js_error)?;
-        let image = api.get_bytes(&format!("/jobs/{job_id}/image")).await?;
+        let image = api.get_bytes(&routes::image(&job_id)).await?;
         let (width, height, rgba) = decode_image(&image).await?;
         if (width, height) != (camera.width, camera.height) {
             return Err(js_error(format!(
@@ -151,7 +130,7 @@ impl App {
             api,
             job_id,
             canvas,
-            socket: None,
+            socket: EditSocket::default(),
             orbit,
             drag: None,
             step_index: 1,
@@ -163,9 +142,6 @@ impl App {
             frame_changed_scene: false,
             draw_calls_per_view: 0,
             in_xr: false,
-            reconnect_pending: false,
-            reconnect_delay_ms: MIN_RECONNECT_DELAY_MS,
-            connections: 0,
         }));
         connect(&app)?;
         install_desktop_input(&app)?;
@@ -176,21 +152,13 @@ impl App {
     /// Writes what the edit stream has to send.
     pub fn pump(&mut self) {
         let frames = self.calibration.stream.frames_to_send(now_ms());
-        if let Some(socket) = &self.socket {
-            for frame in frames {
-                if socket.send_with_str(&frame).is_err() {
-                    break;
-                }
-            }
-        }
+        self.socket.send(frames);
     }
 
     /// Closes the socket as a network failure would (tests cut the connection with this); the
     /// client reconnects by itself.
     pub fn drop_connection(&mut self) {
-        if let Some(socket) = &self.socket {
-            let _ = socket.close();
-        }
+        self.socket.close();
     }
 
     /// Rebuilds the depth map and the overlays if the pose or anchors changed.
@@ -406,7 +374,7 @@ impl App {
                     };
                     // The server refines from its own copy of the pose: wait for the edits.
                     wait_until_saved(&app).await;
-                    let result = api.post(&format!("/jobs/{job}/refine"), None).await;
+                    let result = api.post(&routes::refine(&job), None).await;
                     if let Err(error) = result {
                         app.borrow_mut().calibration.last_error = error.as_string();
                     }
@@ -456,21 +424,9 @@ pub async fn submit(app: &AppRef) -> Result<String, JsValue> {
         )
     };
     let body = serde_json::json!({ "camera_from_lidar": pose }).to_string();
-    let answer = api
-        .post(&format!("/jobs/{job}/submit"), Some(&body))
-        .await?;
+    let answer = api.post(&routes::submit(&job), Some(&body)).await?;
     app.borrow_mut().calibration.last_error = Some("submitted: the vehicle has its pose".into());
     Ok(answer)
-}
-
-/// Resolves after `ms` milliseconds.
-pub async fn sleep_ms(ms: i32) {
-    let promise = js_sys::Promise::new(&mut |resolve, _| {
-        if let Some(window) = web_sys::window() {
-            let _ = window.set_timeout_with_callback_and_timeout_and_arguments_0(&resolve, ms);
-        }
-    });
-    let _ = wasm_bindgen_futures::JsFuture::from(promise).await;
 }
 
 /// A WebGL2 context that can serve an XR session too.
@@ -497,82 +453,6 @@ fn fit_canvas(canvas: &HtmlCanvasElement) -> (u32, u32) {
         canvas.set_height(height);
     }
     (width, height)
-}
-
-/// Opens the edit stream; on close it schedules a reconnect.
-pub fn connect(app: &AppRef) -> Result<(), JsValue> {
-    let (url, protocols) = {
-        let this = app.borrow();
-        (
-            this.api.session_url(&this.job_id),
-            this.api.session_protocols(),
-        )
-    };
-    let socket = WebSocket::new_with_str_sequence(&url, &protocols)?;
-    let on_message = {
-        let app = app.clone();
-        Closure::<dyn FnMut(MessageEvent)>::new(move |event: MessageEvent| {
-            let Some(text) = event.data().as_string() else {
-                return;
-            };
-            let Ok(frame) = serde_json::from_str::<ServerFrame>(&text) else {
-                return;
-            };
-            let mut this = app.borrow_mut();
-            if matches!(frame, ServerFrame::State(_)) {
-                this.reconnect_delay_ms = MIN_RECONNECT_DELAY_MS;
-            }
-            this.calibration.on_server_frame(frame);
-            this.pump();
-        })
-    };
-    socket.set_onmessage(Some(on_message.as_ref().unchecked_ref()));
-    on_message.forget();
-    let on_close = {
-        let app = app.clone();
-        let closed_socket = socket.clone();
-        Closure::<dyn FnMut()>::new(move || {
-            let mut this = app.borrow_mut();
-            // An old socket closing late must not take the current one down.
-            let is_current = this.socket.as_ref() == Some(&closed_socket);
-            if !is_current {
-                return;
-            }
-            this.calibration.stream.on_disconnected();
-            this.socket = None;
-            if this.reconnect_pending {
-                return;
-            }
-            this.reconnect_pending = true;
-            let delay_ms = this.reconnect_delay_ms;
-            this.reconnect_delay_ms = (delay_ms * 2).min(MAX_RECONNECT_DELAY_MS);
-            drop(this);
-            let app = app.clone();
-            wasm_bindgen_futures::spawn_local(async move {
-                sleep_ms(delay_ms).await;
-                app.borrow_mut().reconnect_pending = false;
-                // The claim may be gone (its lease ran out while the device slept, or it was
-                // released): claim again, which only renews a claim we still hold. If another
-                // person holds it now, say so; the connection then fails and is retried.
-                let (api, job_id) = {
-                    let this = app.borrow();
-                    (this.api.clone(), this.job_id.clone())
-                };
-                if let Err(error) = api.post(&format!("/jobs/{job_id}/claim"), None).await {
-                    app.borrow_mut().calibration.last_error = error.as_string();
-                }
-                if let Err(error) = connect(&app) {
-                    app.borrow_mut().calibration.last_error = error.as_string();
-                }
-            });
-        })
-    };
-    socket.set_onclose(Some(on_close.as_ref().unchecked_ref()));
-    on_close.forget();
-    let mut this = app.borrow_mut();
-    this.socket = Some(socket);
-    this.connections += 1;
-    Ok(())
 }
 
 /// The desktop loop's `requestAnimationFrame` callback (it re-requests itself).

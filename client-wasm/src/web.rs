@@ -156,7 +156,7 @@ impl Client {
             "unacknowledged": calibration.stream.unacknowledged(),
             "acked": calibration.stream.acked(),
             "has_state": calibration.has_state,
-            "connections": app.connections,
+            "connections": app.socket.connections(),
             "precision": app.precision,
             "in_xr": app.in_xr,
             "last_error": calibration.last_error,

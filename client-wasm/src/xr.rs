@@ -21,7 +21,8 @@ use web_sys::{
 };
 use xrcal_shared::pose::RigidTransform;
 
-use crate::app::{App, AppRef, PRECISION_SCALE, now_ms};
+use crate::app::{App, AppRef, PRECISION_SCALE};
+use crate::browser::now_ms;
 use crate::input::interaction::{Dof, Grab, Ray, WorldPlacement, nudge};
 use crate::render::geometry::{QuadVertex, image_quad, push_segment};
 use crate::render::text;
