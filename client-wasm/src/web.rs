@@ -9,7 +9,8 @@ use xrcal_shared::render::reference::{ProjectionReference, ReferenceViewer, rend
 use xrcal_shared::render::test_scene;
 use xrcal_shared::render::{ClipConvention, NormalizedWindow, OcclusionBias};
 
-use crate::app::{App, AppRef, handle_key, submit};
+use crate::app::{App, AppRef, submit};
+use crate::input::keyboard::handle_key;
 use crate::net::Api;
 use crate::render::renderer::{Renderer, ViewDraw};
 use crate::ui::panel::Action;
