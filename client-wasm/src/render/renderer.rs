@@ -110,6 +110,164 @@ fn program(gl: &Gl, name: &str) -> Result<Program, JsValue> {
     Program::new(gl, glsl)
 }
 
+/// The mesh's vertex arrays: the surface (indexed triangles), the points (a quad instanced per
+/// vertex) and the wireframe (the triangles' edges), sharing one position buffer.
+struct MeshArrays {
+    mesh_vao: WebGlVertexArrayObject,
+    num_mesh_indices: i32,
+    points_vao: WebGlVertexArrayObject,
+    num_points: i32,
+    wire_vao: WebGlVertexArrayObject,
+    num_wire_indices: i32,
+}
+
+/// Uploads the mesh once.
+fn upload_mesh(gl: &Gl, mesh: &SurfaceMesh) -> Result<MeshArrays, JsValue> {
+    let positions: &[u8] = bytemuck::cast_slice(&mesh.vertices_m);
+    let intensities: &[u8] = bytemuck::cast_slice(&mesh.vertex_intensities);
+    let indices: &[u8] = bytemuck::cast_slice(&mesh.triangles);
+
+    let mesh_vao = vao(gl)?;
+    let position_buffer = buffer_with(gl, Gl::ARRAY_BUFFER, positions, Gl::STATIC_DRAW)?;
+    float_attribute(gl, 0, 3, 12, 0);
+    buffer_with(gl, Gl::ELEMENT_ARRAY_BUFFER, indices, Gl::STATIC_DRAW)?;
+
+    let points_vao = vao(gl)?;
+    gl.bind_buffer(Gl::ARRAY_BUFFER, Some(&position_buffer));
+    float_attribute(gl, 0, 3, 12, 0);
+    gl.vertex_attrib_divisor(0, 1);
+    buffer_with(gl, Gl::ARRAY_BUFFER, intensities, Gl::STATIC_DRAW)?;
+    float_attribute(gl, 1, 1, 4, 0);
+    gl.vertex_attrib_divisor(1, 1);
+
+    let mut edges: Vec<[u32; 2]> = Vec::with_capacity(mesh.triangles.len() * 3);
+    for [a, b, c] in &mesh.triangles {
+        edges.extend([[*a, *b], [*b, *c], [*c, *a]]);
+    }
+    let wire_vao = vao(gl)?;
+    gl.bind_buffer(Gl::ARRAY_BUFFER, Some(&position_buffer));
+    float_attribute(gl, 0, 3, 12, 0);
+    buffer_with(
+        gl,
+        Gl::ELEMENT_ARRAY_BUFFER,
+        bytemuck::cast_slice(&edges),
+        Gl::STATIC_DRAW,
+    )?;
+    // The colour is a constant attribute (location 1 disabled).
+    gl.vertex_attrib4f(1, 0.9, 0.9, 0.9, 0.35);
+
+    Ok(MeshArrays {
+        mesh_vao,
+        num_mesh_indices: (mesh.triangles.len() * 3) as i32,
+        points_vao,
+        num_points: mesh.vertices_m.len() as i32,
+        wire_vao,
+        num_wire_indices: (edges.len() * 2) as i32,
+    })
+}
+
+/// The vertex arrays of what is drawn besides the mesh: the line overlay, the image, panel and
+/// text quads and the classic overlay's points (their buffers rewritten as the scene changes),
+/// and the classic overlay's image in pixels (written once).
+struct OverlayArrays {
+    lines_vao: WebGlVertexArrayObject,
+    lines_buffer: WebGlBuffer,
+    image_quad_vao: WebGlVertexArrayObject,
+    image_quad_buffer: WebGlBuffer,
+    panel_quad_vao: WebGlVertexArrayObject,
+    panel_quad_buffer: WebGlBuffer,
+    text_vao: WebGlVertexArrayObject,
+    text_buffer: WebGlBuffer,
+    overlay_points_vao: WebGlVertexArrayObject,
+    overlay_points_buffer: WebGlBuffer,
+    pixel_quad_vao: WebGlVertexArrayObject,
+}
+
+/// Creates the overlays' vertex arrays (empty, except the pixel quad of `camera`'s image).
+fn create_overlays(gl: &Gl, camera: &CameraModel) -> Result<OverlayArrays, JsValue> {
+    let line_stride = size_of::<LineVertex>() as i32;
+    let lines_vao = vao(gl)?;
+    let lines_buffer = buffer_with(gl, Gl::ARRAY_BUFFER, &[], Gl::DYNAMIC_DRAW)?;
+    float_attribute(gl, 0, 3, line_stride, 0);
+    float_attribute(gl, 1, 4, line_stride, 12);
+
+    let quad_stride = size_of::<QuadVertex>() as i32;
+    let image_quad_vao = vao(gl)?;
+    let image_quad_buffer = buffer_with(gl, Gl::ARRAY_BUFFER, &[], Gl::DYNAMIC_DRAW)?;
+    float_attribute(gl, 0, 3, quad_stride, 0);
+    float_attribute(gl, 1, 2, quad_stride, 12);
+    let panel_quad_vao = vao(gl)?;
+    let panel_quad_buffer = buffer_with(gl, Gl::ARRAY_BUFFER, &[], Gl::DYNAMIC_DRAW)?;
+    float_attribute(gl, 0, 3, quad_stride, 0);
+    float_attribute(gl, 1, 2, quad_stride, 12);
+    let text_vao = vao(gl)?;
+    let text_buffer = buffer_with(gl, Gl::ARRAY_BUFFER, &[], Gl::DYNAMIC_DRAW)?;
+    float_attribute(gl, 0, 3, quad_stride, 0);
+    float_attribute(gl, 1, 2, quad_stride, 12);
+    // The classic overlay: points as [u, v, 0, value] per instance, the image in pixels.
+    let overlay_points_vao = vao(gl)?;
+    let overlay_points_buffer = buffer_with(gl, Gl::ARRAY_BUFFER, &[], Gl::DYNAMIC_DRAW)?;
+    float_attribute(gl, 0, 3, 16, 0);
+    gl.vertex_attrib_divisor(0, 1);
+    float_attribute(gl, 1, 1, 16, 12);
+    gl.vertex_attrib_divisor(1, 1);
+    let pixel_quad_vao = vao(gl)?;
+    buffer_with(
+        gl,
+        Gl::ARRAY_BUFFER,
+        bytemuck::cast_slice(&crate::render::geometry::pixel_quad(camera)),
+        Gl::STATIC_DRAW,
+    )?;
+    float_attribute(gl, 0, 3, quad_stride, 0);
+    float_attribute(gl, 1, 2, quad_stride, 12);
+    gl.bind_vertex_array(None);
+
+    Ok(OverlayArrays {
+        lines_vao,
+        lines_buffer,
+        image_quad_vao,
+        image_quad_buffer,
+        panel_quad_vao,
+        panel_quad_buffer,
+        text_vao,
+        text_buffer,
+        overlay_points_vao,
+        overlay_points_buffer,
+        pixel_quad_vao,
+    })
+}
+
+/// The occlusion depth map's target, covering `camera`'s image (with a margin) at most
+/// [`DEPTH_MAP_MAX_SIDE`] texels on its longer side, and the window it covers.
+fn depth_map(gl: &Gl, camera: &CameraModel) -> Result<(DepthTarget, NormalizedWindow), JsValue> {
+    let depth_window = NormalizedWindow::covering_image(camera, 0.02);
+    let extent = depth_window.max - depth_window.min;
+    let texels_per_unit = DEPTH_MAP_MAX_SIDE / extent.x.max(extent.y);
+    let depth_target = DepthTarget::new(
+        gl,
+        (extent.x * texels_per_unit).round().max(1.0) as u32,
+        (extent.y * texels_per_unit).round().max(1.0) as u32,
+    )?;
+    Ok((depth_target, depth_window))
+}
+
+/// The colour ramps' tops: the mesh's farthest range (at least 1 m, at most 80 m) and its
+/// largest intensity.
+fn ramp_tops(mesh: &SurfaceMesh) -> (f32, f32) {
+    let range_max_m = mesh
+        .vertices_m
+        .iter()
+        .map(|v| (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt())
+        .fold(1.0_f32, f32::max)
+        .min(80.0);
+    let intensity_max = mesh
+        .vertex_intensities
+        .iter()
+        .copied()
+        .fold(1e-3_f32, f32::max);
+    (range_max_m, intensity_max)
+}
+
 impl Renderer {
     /// Compiles the shaders and uploads the mesh and the camera image (RGBA rows, top first).
     pub fn new(
@@ -124,96 +282,31 @@ impl Renderer {
         let lines = program(&gl, "lines")?;
         let panel = program(&gl, "panel")?;
 
-        let positions: &[u8] = bytemuck::cast_slice(&mesh.vertices_m);
-        let intensities: &[u8] = bytemuck::cast_slice(&mesh.vertex_intensities);
-        let indices: &[u8] = bytemuck::cast_slice(&mesh.triangles);
-
-        let mesh_vao = vao(&gl)?;
-        let position_buffer = buffer_with(&gl, Gl::ARRAY_BUFFER, positions, Gl::STATIC_DRAW)?;
-        float_attribute(&gl, 0, 3, 12, 0);
-        buffer_with(&gl, Gl::ELEMENT_ARRAY_BUFFER, indices, Gl::STATIC_DRAW)?;
-
-        let points_vao = vao(&gl)?;
-        gl.bind_buffer(Gl::ARRAY_BUFFER, Some(&position_buffer));
-        float_attribute(&gl, 0, 3, 12, 0);
-        gl.vertex_attrib_divisor(0, 1);
-        buffer_with(&gl, Gl::ARRAY_BUFFER, intensities, Gl::STATIC_DRAW)?;
-        float_attribute(&gl, 1, 1, 4, 0);
-        gl.vertex_attrib_divisor(1, 1);
-
-        let mut edges: Vec<[u32; 2]> = Vec::with_capacity(mesh.triangles.len() * 3);
-        for [a, b, c] in &mesh.triangles {
-            edges.extend([[*a, *b], [*b, *c], [*c, *a]]);
-        }
-        let wire_vao = vao(&gl)?;
-        gl.bind_buffer(Gl::ARRAY_BUFFER, Some(&position_buffer));
-        float_attribute(&gl, 0, 3, 12, 0);
-        buffer_with(
-            &gl,
-            Gl::ELEMENT_ARRAY_BUFFER,
-            bytemuck::cast_slice(&edges),
-            Gl::STATIC_DRAW,
-        )?;
-        // The colour is a constant attribute (location 1 disabled).
-        gl.vertex_attrib4f(1, 0.9, 0.9, 0.9, 0.35);
-
-        let line_stride = size_of::<LineVertex>() as i32;
-        let lines_vao = vao(&gl)?;
-        let lines_buffer = buffer_with(&gl, Gl::ARRAY_BUFFER, &[], Gl::DYNAMIC_DRAW)?;
-        float_attribute(&gl, 0, 3, line_stride, 0);
-        float_attribute(&gl, 1, 4, line_stride, 12);
-
-        let quad_stride = size_of::<QuadVertex>() as i32;
-        let image_quad_vao = vao(&gl)?;
-        let image_quad_buffer = buffer_with(&gl, Gl::ARRAY_BUFFER, &[], Gl::DYNAMIC_DRAW)?;
-        float_attribute(&gl, 0, 3, quad_stride, 0);
-        float_attribute(&gl, 1, 2, quad_stride, 12);
-        let panel_quad_vao = vao(&gl)?;
-        let panel_quad_buffer = buffer_with(&gl, Gl::ARRAY_BUFFER, &[], Gl::DYNAMIC_DRAW)?;
-        float_attribute(&gl, 0, 3, quad_stride, 0);
-        float_attribute(&gl, 1, 2, quad_stride, 12);
-        let text_vao = vao(&gl)?;
-        let text_buffer = buffer_with(&gl, Gl::ARRAY_BUFFER, &[], Gl::DYNAMIC_DRAW)?;
-        float_attribute(&gl, 0, 3, quad_stride, 0);
-        float_attribute(&gl, 1, 2, quad_stride, 12);
-        // The classic overlay: points as [u, v, 0, value] per instance, the image in pixels.
-        let overlay_points_vao = vao(&gl)?;
-        let overlay_points_buffer = buffer_with(&gl, Gl::ARRAY_BUFFER, &[], Gl::DYNAMIC_DRAW)?;
-        float_attribute(&gl, 0, 3, 16, 0);
-        gl.vertex_attrib_divisor(0, 1);
-        float_attribute(&gl, 1, 1, 16, 12);
-        gl.vertex_attrib_divisor(1, 1);
-        let pixel_quad_vao = vao(&gl)?;
-        buffer_with(
-            &gl,
-            Gl::ARRAY_BUFFER,
-            bytemuck::cast_slice(&crate::render::geometry::pixel_quad(camera)),
-            Gl::STATIC_DRAW,
-        )?;
-        float_attribute(&gl, 0, 3, quad_stride, 0);
-        float_attribute(&gl, 1, 2, quad_stride, 12);
-        gl.bind_vertex_array(None);
+        let MeshArrays {
+            mesh_vao,
+            num_mesh_indices,
+            points_vao,
+            num_points,
+            wire_vao,
+            num_wire_indices,
+        } = upload_mesh(&gl, mesh)?;
+        let OverlayArrays {
+            lines_vao,
+            lines_buffer,
+            image_quad_vao,
+            image_quad_buffer,
+            panel_quad_vao,
+            panel_quad_buffer,
+            text_vao,
+            text_buffer,
+            overlay_points_vao,
+            overlay_points_buffer,
+            pixel_quad_vao,
+        } = create_overlays(&gl, camera)?;
 
         let image_texture = rgba_texture(&gl, camera.width, camera.height, image_rgba)?;
-        let depth_window = NormalizedWindow::covering_image(camera, 0.02);
-        let extent = depth_window.max - depth_window.min;
-        let texels_per_unit = DEPTH_MAP_MAX_SIDE / extent.x.max(extent.y);
-        let depth_target = DepthTarget::new(
-            &gl,
-            (extent.x * texels_per_unit).round().max(1.0) as u32,
-            (extent.y * texels_per_unit).round().max(1.0) as u32,
-        )?;
-        let range_max_m = mesh
-            .vertices_m
-            .iter()
-            .map(|v| (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt())
-            .fold(1.0_f32, f32::max)
-            .min(80.0);
-        let intensity_max = mesh
-            .vertex_intensities
-            .iter()
-            .copied()
-            .fold(1e-3_f32, f32::max);
+        let (depth_target, depth_window) = depth_map(&gl, camera)?;
+        let (range_max_m, intensity_max) = ramp_tops(mesh);
 
         Ok(Self {
             view_uniform: UniformBuffer::new(&gl, 0, 0)?,
@@ -227,11 +320,11 @@ impl Renderer {
             lines,
             panel,
             mesh_vao,
-            num_mesh_indices: (mesh.triangles.len() * 3) as i32,
+            num_mesh_indices,
             points_vao,
-            num_points: mesh.vertices_m.len() as i32,
+            num_points,
             wire_vao,
-            num_wire_indices: (edges.len() * 2) as i32,
+            num_wire_indices,
             lines_vao,
             lines_buffer,
             num_line_vertices: 0,
