@@ -18,14 +18,14 @@ pub mod app;
 #[cfg(target_arch = "wasm32")]
 pub mod browser;
 #[cfg(target_arch = "wasm32")]
-pub mod net;
+mod exports;
 #[cfg(target_arch = "wasm32")]
-mod web;
+pub mod net;
 #[cfg(target_arch = "wasm32")]
 pub mod xr;
 
 #[cfg(target_arch = "wasm32")]
-pub use web::{Client, self_test, start, xr_supported};
+pub use exports::{Client, self_test, start, xr_supported};
 
 use wasm_bindgen::prelude::wasm_bindgen;
 
