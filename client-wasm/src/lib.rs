@@ -2,11 +2,14 @@
 //! it, WebXR and desktop input, anchors through the shared solver, and the durable edit stream.
 //!
 //! - [`session`] (the session and the edit stream's bookkeeping), [`ui`] (the panel's content,
-//!   frame-time statistics), [`input`] (input geometry), [`render`] (naga's GLSL of
-//!   `shared/shaders/`, what is drawn besides the mesh, and WebGL2): pure Rust, tested natively,
-//!   except the WebGL2 modules;
-//! - [`app`] (loading, WebSocket, desktop loop and input), [`xr`] (WebXR), [`net`] (HTTP);
-//! - this file: what the pages call ([`start`], [`Client`], [`self_test`]).
+//!   frame-time statistics), [`input`] (input geometry; the desktop's mouse and keyboard),
+//!   [`render`] (naga's GLSL of `shared/shaders/`, what is drawn besides the mesh; WebGL2): pure
+//!   Rust, tested natively, except the desktop input and WebGL2 modules;
+//! - [`app`] (the state desktop and XR share, loading, the scene, the panel's actions, the
+//!   desktop loop), [`xr`] (WebXR), [`net`] (HTTP, API paths, the edit stream's WebSocket),
+//!   [`browser`] (clock, timer): `wasm32` only;
+//! - `exports/`: what the pages call ([`start`], [`Client`], [`xr_supported`], [`self_test`]),
+//!   and this file's [`client_version`].
 
 pub mod input;
 pub mod render;

@@ -1,6 +1,6 @@
 //! What the pages call (`web/calibrate.html`, `web/index.html`, `tests/browser/run.mjs`):
 //! [`start`] loads a job into a canvas and returns a [`Client`], whose methods the calibration
-//! page's buttons, panel and tests use; [`xr_supported`]; [`self_test`] renders the synthetic
+//! page's buttons, panel and tests use; [`xr_supported`]; [`self_test()`] renders the synthetic
 //! wall-and-pole scene and compares it with the CPU reference. (`client_version` is in the
 //! crate root.) Their names and signatures are the pages' interface.
 
