@@ -1,6 +1,9 @@
 //! Refinement on synthetic scans with known truth (`crate::synth`), and on a scene without any
 //! structure. Images are kept small so that the tests stay quick in the debug profile.
 
+// Index notation reads as the matrix algebra it is.
+#![allow(clippy::needless_range_loop)]
+
 use glam::DVec3;
 
 use super::{
@@ -215,7 +218,7 @@ fn a_scene_without_structure_refuses_and_returns_the_start() {
 
 #[test]
 fn rival_minima_widen_the_covariance_by_their_likelihood() {
-    use super::rival_covariance;
+    use super::fusion::rival_covariance;
     let all_free = [true; 6];
     let best = ([0.0, 0.0, 0.0, 0.0, 0.0, 0.0], 100.0);
     let rival = ([0.01, 0.0, 0.0, 0.05, 0.0, 0.0], 100.0);
@@ -241,7 +244,9 @@ fn rival_minima_widen_the_covariance_by_their_likelihood() {
 
 #[test]
 fn the_persons_estimate_leans_towards_the_hand_as_far_as_the_anchors_leave_it() {
-    use super::{N, person_estimate, solver::params_of};
+    use super::fusion::person_estimate;
+    use super::solver::params_of;
+    use crate::linalg::N;
     let options = RefineOptions::default();
     let prior_sigma = [0.01, 0.01, 0.01, 0.1, 0.1, 0.1];
     let start = RigidTransform::from_rotation_vector(DVec3::new(0.1, 0.2, 0.3), DVec3::ONE);
@@ -326,7 +331,9 @@ fn the_persons_estimate_leans_towards_the_hand_as_far_as_the_anchors_leave_it() 
 
 #[test]
 fn disagreement_beyond_both_uncertainties_widens_the_covariance() {
-    use super::{N, PersonEstimate, consistency_ratio};
+    use super::fusion::PersonEstimate;
+    use super::uncertainty::consistency_ratio;
+    use crate::linalg::N;
     // Scene and person each claim σ = 0.1 on every axis; tz is held.
     let mut scene_covariance = [[0.0; N]; N];
     let mut person_information = [[0.0; N]; N];
