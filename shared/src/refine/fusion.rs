@@ -15,6 +15,14 @@ use super::solver::{FreeMask, Problem, minimise, params_of, pose_of};
 use crate::linalg::{self, Mat6, N, Vec6, ZERO66};
 use crate::pose::RigidTransform;
 
+/// Eigenvalues at or below this count as zero when a covariance or an information is inverted:
+/// only exact degeneracies are cut.
+pub(super) const ZERO_EIGENVALUE: f64 = 1e-30;
+
+/// Eigenvalues of an information at or below this (a σ beyond 10⁹ rad or m) count as no
+/// information when it is inverted into a covariance.
+pub(super) const NO_INFORMATION: f64 = 1e-18;
+
 /// What the person gave, as a Gaussian over the step from the start.
 pub(super) struct PersonEstimate {
     /// The most likely step.
@@ -73,11 +81,11 @@ pub(super) fn person_estimate(
         angle_rad.to_degrees(),
         distance_m
     ));
-    let mut covariance = linalg::pseudo_inverse_sym(&information, 1e-30);
+    let mut covariance = linalg::pseudo_inverse_sym(&information, ZERO_EIGENVALUE);
     linalg::add_outer(&mut covariance, &offset, 1.0);
     PersonEstimate {
         params: [0.0; N],
-        information: linalg::pseudo_inverse_sym(&covariance, 1e-30),
+        information: linalg::pseudo_inverse_sym(&covariance, ZERO_EIGENVALUE),
         unresolved: Some(offset),
     }
 }
@@ -108,7 +116,7 @@ pub(super) fn fuse(
     person: PersonEstimate,
     free: FreeMask,
 ) -> Fusion {
-    let mut scene_information = linalg::pseudo_inverse_sym(&scene_covariance, 1e-30);
+    let mut scene_information = linalg::pseudo_inverse_sym(&scene_covariance, ZERO_EIGENVALUE);
     for i in 0..N {
         for j in 0..N {
             if !free[i] || !free[j] {
@@ -155,8 +163,21 @@ pub(super) fn evidence_disagreement(
             edges_only.nid = None;
             let mut nid_only = problem.clone();
             nid_only.edge_scale = 0.0;
-            let e = minimise(&edges_only, delta, free, 30);
-            let n = minimise(&nid_only, delta, free, 30);
+            let solver = &options.solver;
+            let e = minimise(
+                &edges_only,
+                delta,
+                free,
+                solver,
+                solver.cross_check_max_iterations,
+            );
+            let n = minimise(
+                &nid_only,
+                delta,
+                free,
+                solver,
+                solver.cross_check_max_iterations,
+            );
             *iterations += e.iterations + n.iterations;
             let (pe, pn) = (params_of(&e.delta), params_of(&n.delta));
             std::array::from_fn(|i| if free[i] { pe[i] - pn[i] } else { 0.0 })
@@ -181,7 +202,7 @@ pub(super) fn scene_covariance(
         [r * r, r * r, r * r, t * t, t * t, t * t]
     };
     let restricted = restricted_to_free(scene_information, free);
-    let mut c = linalg::pseudo_inverse_sym(&restricted, 1e-18);
+    let mut c = linalg::pseudo_inverse_sym(&restricted, NO_INFORMATION);
     linalg::add_outer(&mut c, disagreement, 1.0);
     if options.rival_minima {
         c = linalg::add(&c, &rival_covariance(minima, free));

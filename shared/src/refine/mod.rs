@@ -78,7 +78,7 @@ use serde::{Deserialize, Serialize};
 
 pub use features::{EdgeKind, LidarEdge, LidarEdgeParams, LidarEdges, lidar_edges};
 pub use image::EdgeParams;
-pub use options::{EdgeMatching, RefineOptions};
+pub use options::{EdgeMatching, RefineOptions, SolverOptions};
 
 use crate::camera::CameraModel;
 use crate::pose::RigidTransform;
@@ -235,7 +235,7 @@ fn refine_or_refuse(
 ) -> Result<RefineOutcome, Refusal> {
     // Prepare: features and the per-camera problem; the final stage judges every candidate.
     let camera = CameraProblem::prepare(input, options, stats)?;
-    let final_scale = options.robust_scales_px.last().copied().unwrap_or(2.0);
+    let final_scale = options.final_robust_scale_px();
     let final_maps = camera.soft_edge_maps(final_scale);
     let final_stage = FinalStage {
         robust_scale_px: final_scale,
@@ -276,8 +276,14 @@ fn refine_or_refuse(
     let scene = evidence.observability;
     observability::require_constrained_rotations(&scene, &camera.prior_sigma, options)?;
     let free = observability::free_axes(&scene, options, &mut notes);
-    let scene_delta =
-        observability::with_held_axes(&problem, found.delta, &free, &person, &mut stats.iterations);
+    let scene_delta = observability::with_held_axes(
+        &problem,
+        found.delta,
+        &free,
+        &person,
+        &options.solver,
+        &mut stats.iterations,
+    );
 
     // Fusion: the scene's estimate, with its uncertainty, and the person's.
     let disagreement =

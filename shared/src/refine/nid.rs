@@ -7,6 +7,7 @@
 
 use glam::DVec3;
 
+use super::RefineOptions;
 use super::image::EdgeLevel;
 use super::visibility::ZBuffer;
 use crate::pose::RigidTransform;
@@ -14,25 +15,32 @@ use crate::pose::RigidTransform;
 /// Histogram bins per axis.
 const BINS: usize = 16;
 
+/// The reflectance is mapped to `[0, 1]` between these percentiles of the chosen points, so
+/// that a few very bright returns (retro-reflectors) do not squeeze the rest into one bin.
+const REFLECTANCE_PERCENTILES: (usize, usize) = (2, 98);
+
 /// The points and reflectances the term uses.
 #[derive(Debug, Clone)]
 pub(crate) struct NidTerm {
     /// Points in the start camera frame.
     q: Vec<DVec3>,
-    /// Reflectance mapped to `[0, 1]` (2nd to 98th percentile).
+    /// Reflectance mapped to `[0, 1]` (between [`REFLECTANCE_PERCENTILES`]).
     intensity: Vec<f32>,
+    /// Fewer points than this on the image make the term uninformative.
+    min_points_in_view: usize,
 }
 
 impl NidTerm {
-    /// The visible points at `delta` (at most `max_points`, evenly subsampled), or `None` when the
-    /// cloud has no usable reflectance or too few points are in view.
+    /// The visible points at `delta` (at most [`RefineOptions::nid_max_points`], evenly
+    /// subsampled), or `None` when the cloud has no usable reflectance or fewer than
+    /// [`RefineOptions::nid_min_points`] are in view.
     pub(crate) fn build(
         cloud_in_start: &[DVec3],
         intensities: Option<&[f32]>,
         level: &EdgeLevel,
         delta: &RigidTransform,
         zbuffer: &ZBuffer,
-        max_points: usize,
+        options: &RefineOptions,
     ) -> Option<Self> {
         let intensities = intensities.filter(|i| i.len() == cloud_in_start.len())?;
         let mut visible = Vec::new();
@@ -45,15 +53,16 @@ impl NidTerm {
                 visible.push(k);
             }
         }
-        if visible.len() < 500 {
+        if visible.len() < options.nid_min_points {
             return None;
         }
-        let stride = visible.len().div_ceil(max_points.max(1));
+        let stride = visible.len().div_ceil(options.nid_max_points.max(1));
         let chosen: Vec<usize> = visible.into_iter().step_by(stride).collect();
         let mut sorted: Vec<f32> = chosen.iter().map(|&k| intensities[k]).collect();
         sorted.sort_by(f32::total_cmp);
-        let lo = sorted[sorted.len() * 2 / 100];
-        let hi = sorted[sorted.len() * 98 / 100];
+        let (low_percentile, high_percentile) = REFLECTANCE_PERCENTILES;
+        let lo = sorted[sorted.len() * low_percentile / 100];
+        let hi = sorted[sorted.len() * high_percentile / 100];
         // Positive test, so that NaN fails it too.
         let has_spread = hi > lo;
         if !has_spread {
@@ -65,10 +74,12 @@ impl NidTerm {
                 .iter()
                 .map(|&k| ((intensities[k] - lo) / (hi - lo)).clamp(0.0, 1.0))
                 .collect(),
+            min_points_in_view: options.nid_min_points_in_view,
         })
     }
 
-    /// NID at `delta` (1 when fewer than 100 points land on the image).
+    /// NID at `delta` (1 when fewer than [`RefineOptions::nid_min_points_in_view`] points land
+    /// on the image).
     pub(crate) fn value(&self, level: &EdgeLevel, delta: &RigidTransform) -> f64 {
         let mut joint = [[0.0f64; BINS]; BINS];
         let mut total = 0.0;
@@ -90,7 +101,7 @@ impl NidTerm {
             joint[(a + 1).min(BINS - 1)][(b + 1).min(BINS - 1)] += fa * fb;
             total += 1.0;
         }
-        if total < 100.0 {
+        if total < self.min_points_in_view as f64 {
             return 1.0;
         }
         let entropy = |p: f64| if p > 0.0 { -p * p.ln() } else { 0.0 };

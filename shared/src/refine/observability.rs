@@ -9,9 +9,16 @@ use super::fusion::PersonEstimate;
 use super::problem::{CameraProblem, correlation_inflation};
 use super::solver::{FreeMask, Problem, minimise, params_of, pose_of};
 use super::verdict::Refusal;
-use super::{Axis, RefineOptions, RefineStats};
+use super::{Axis, RefineOptions, RefineStats, SolverOptions};
 use crate::linalg::{self, Mat6, N, Vec6};
 use crate::pose::RigidTransform;
+
+/// Added to the diagonal of the information normalised by the prior, so that it inverts: a
+/// variance beyond half its inverse means that the scene says nothing about the axis.
+const NORMALISED_REGULARISER: f64 = 1e-9;
+
+/// Eigenvalues of the normalised information at or below this count as zero when inverted.
+const NORMALISED_EIGENVALUE_FLOOR: f64 = 1e-12;
 
 /// Per-axis scene-only standard deviations and whether each is constrained.
 #[derive(Debug, Clone, Copy)]
@@ -44,7 +51,8 @@ pub(super) fn scene_evidence(
     stats.correlation_inflation = correlation_inflation(&problem.samples);
     let evaluation = problem.evaluate(delta);
     let residual_variance = if evaluation.weighted_count > 0.0 {
-        (evaluation.weighted_squared_distance / evaluation.weighted_count).max(0.25)
+        (evaluation.weighted_squared_distance / evaluation.weighted_count)
+            .max(options.min_residual_sigma_px * options.min_residual_sigma_px)
     } else {
         f64::INFINITY
     };
@@ -76,7 +84,7 @@ pub(super) fn scene_observability(
     let mut is_constrained = [false; N];
     // Normalised by the prior: information 1 equals the prior's.
     let normalised = linalg::scale_sym(information, prior_sigma);
-    let tiny = 1e-9;
+    let tiny = NORMALISED_REGULARISER;
     let mut with_translation_prior = normalised;
     for i in 3..N {
         with_translation_prior[i][i] += 1.0;
@@ -84,12 +92,13 @@ pub(super) fn scene_observability(
     for i in 0..N {
         with_translation_prior[i][i] += tiny;
     }
-    let covariance_r = linalg::pseudo_inverse_sym(&with_translation_prior, 1e-12);
+    let covariance_r =
+        linalg::pseudo_inverse_sym(&with_translation_prior, NORMALISED_EIGENVALUE_FLOOR);
     let mut free = normalised;
     for (i, row) in free.iter_mut().enumerate() {
         row[i] += tiny;
     }
-    let covariance_t = linalg::pseudo_inverse_sym(&free, 1e-12);
+    let covariance_t = linalg::pseudo_inverse_sym(&free, NORMALISED_EIGENVALUE_FLOOR);
     for i in 0..N {
         let variance = if i < 3 {
             covariance_r[i][i]
@@ -176,6 +185,7 @@ pub(super) fn with_held_axes(
     delta: RigidTransform,
     free: &FreeMask,
     person: &PersonEstimate,
+    solver: &SolverOptions,
     iterations: &mut usize,
 ) -> RigidTransform {
     if free.iter().all(|f| *f) {
@@ -187,7 +197,13 @@ pub(super) fn with_held_axes(
             params[i] = person.params[i];
         }
     }
-    let m = minimise(problem, pose_of(&params), free, 40);
+    let m = minimise(
+        problem,
+        pose_of(&params),
+        free,
+        solver,
+        solver.max_iterations,
+    );
     *iterations += m.iterations;
     m.delta
 }

@@ -22,6 +22,14 @@ use crate::pose::RigidTransform;
 use crate::protocol::Anchor;
 use crate::scan::PointCloud;
 
+/// A projected edge normal shorter than this (squared pixels) has no direction: the edge is
+/// seen end-on.
+const MIN_NORMAL_LENGTH_SQUARED_PX2: f64 = 1e-12;
+
+/// Floor of an anchor's reprojection σ, pixels, so that anchors of zero σ (both
+/// [`RefineOptions::anchor_sigma_px`] and [`RefineOptions::anchor_sigma_m`] 0) stay finite.
+const MIN_ANCHOR_SIGMA_PX: f64 = 1e-3;
+
 /// A lidar edge in the start camera frame.
 #[derive(Debug, Clone, Copy)]
 struct PreparedEdge {
@@ -136,7 +144,8 @@ impl<'a> CameraProblem<'a> {
         let level = &self.level;
         let samples = self.samples(delta);
         let inflation = correlation_inflation(&samples);
-        let sigma_px = (self.options.edge_sigma_px * level.scale).max(0.5);
+        let sigma_px =
+            (self.options.edge_sigma_px * level.scale).max(self.options.min_edge_sigma_px);
         Problem {
             level,
             field,
@@ -166,16 +175,16 @@ impl<'a> CameraProblem<'a> {
         let level = &self.level;
         let camera = &level.camera;
         let focal = camera.fx.max(camera.fy);
-        let cell_px = (0.6 * focal * self.angular_step_rad).max(1.5);
+        let cell_px = occlusion_cell_px(focal, self.angular_step_rad, self.options);
         let moved: Vec<DVec3> = self
             .cloud
             .iter()
             .map(|q| delta.transform_point(*q))
             .collect();
         let zbuffer = ZBuffer::build(moved.iter(), camera, cell_px);
-        let block_px = (self.options.block_px * level.scale).max(4.0);
+        let block_px = (self.options.block_px * level.scale).max(self.options.min_block_px);
         let blocks_per_row = (f64::from(camera.width) / block_px).ceil() as u32 + 1;
-        let max_dead_zone_px = self.options.robust_scales_px.last().copied().unwrap_or(2.0);
+        let max_dead_zone_px = self.options.final_robust_scale_px();
         let mut samples = Vec::with_capacity(self.edges.len() / 4);
         for e in &self.edges {
             let p = delta.transform_point(e.q);
@@ -194,7 +203,9 @@ impl<'a> CameraProblem<'a> {
                     .project(p + delta.transform_vector(e.probe))
                     .map(|other| other - uv),
             };
-            let Some(normal) = normal.filter(|n| n.length_squared() > 1e-12) else {
+            let Some(normal) =
+                normal.filter(|n| n.length_squared() > MIN_NORMAL_LENGTH_SQUARED_PX2)
+            else {
                 continue;
             };
             // The probe spans the sampling gap (near beam to far beam, or neighbour to
@@ -251,6 +262,13 @@ pub(super) fn correlation_inflation(samples: &[EdgeSample]) -> f64 {
     }
 }
 
+/// Side of the occlusion z-buffer's cells, pixels: [`RefineOptions::occlusion_cell_steps`] lidar
+/// angular steps at the focal length `focal_px`, at least
+/// [`RefineOptions::min_occlusion_cell_px`].
+fn occlusion_cell_px(focal_px: f64, angular_step_rad: f64, options: &RefineOptions) -> f64 {
+    (options.occlusion_cell_steps * focal_px * angular_step_rad).max(options.min_occlusion_cell_px)
+}
+
 /// The cloud's points in the start camera frame.
 fn cloud_in(start: &RigidTransform, cloud: &PointCloud) -> Vec<DVec3> {
     cloud
@@ -292,12 +310,15 @@ fn anchor_terms(
         .iter()
         .map(|a| {
             let q = start.transform_point(DVec3::from_array(a.point_in_lidar));
-            let depth = q.z.max(0.5);
+            let depth = q.z.max(options.anchor_min_depth_m);
             let surface_px = camera.fx.max(camera.fy) * options.anchor_sigma_m / depth;
             AnchorTerm {
                 q,
                 pixel: DVec2::from_array(a.pixel),
-                sigma_px: options.anchor_sigma_px.hypot(surface_px).max(1e-3),
+                sigma_px: options
+                    .anchor_sigma_px
+                    .hypot(surface_px)
+                    .max(MIN_ANCHOR_SIGMA_PX),
             }
         })
         .collect()
@@ -316,7 +337,7 @@ fn intensity_term(
     let zbuffer = ZBuffer::build(
         cloud_in_start.iter(),
         &level.camera,
-        (0.6 * focal * angular_step_rad).max(1.5),
+        occlusion_cell_px(focal, angular_step_rad, options),
     );
     NidTerm::build(
         cloud_in_start,
@@ -324,6 +345,6 @@ fn intensity_term(
         level,
         &RigidTransform::IDENTITY,
         &zbuffer,
-        options.nid_max_points,
+        options,
     )
 }

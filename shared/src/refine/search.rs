@@ -53,7 +53,13 @@ pub(super) fn search(
         .into_iter()
         .map(|from| {
             let problem = camera.problem(&from, final_stage.field, final_stage.robust_scale_px);
-            let m = minimise(&problem, from, &always_free, 40);
+            let m = minimise(
+                &problem,
+                from,
+                &always_free,
+                &options.solver,
+                options.solver.max_iterations,
+            );
             *iterations += m.iterations;
             m.delta
         })
@@ -122,7 +128,13 @@ fn coarse_to_fine(
         };
         for candidate in candidates.iter_mut() {
             let problem = camera.problem(candidate, field, robust_scale_px);
-            let m = minimise(&problem, *candidate, free, 40);
+            let m = minimise(
+                &problem,
+                *candidate,
+                free,
+                &options.solver,
+                options.solver.max_iterations,
+            );
             *iterations += m.iterations;
             *candidate = m.delta;
         }
@@ -152,8 +164,8 @@ fn best_of(judge: &Problem<'_>, candidates: &[RigidTransform]) -> SearchResult {
 }
 
 /// The best rotation near the start for the intensity term alone (with the start's rotation
-/// prior): a grid of `nid_grid_half_steps` steps of `nid_grid_step_deg` each way, then a finer
-/// one around its best.
+/// prior): a grid of `nid_grid_half_steps` steps of `nid_grid_step_deg` each way, then finer
+/// ones around its best (`nid_grid_rounds` in all).
 fn nid_grid_search(
     term: &NidTerm,
     level: &EdgeLevel,
@@ -169,7 +181,7 @@ fn nid_grid_search(
     let mut best_cost = objective(&best);
     let mut step = options.nid_grid_step_deg.to_radians();
     let mut half_steps = options.nid_grid_half_steps;
-    for _round in 0..2 {
+    for _round in 0..options.nid_grid_rounds {
         for (candidate, cost) in rotation_grid(best, step, half_steps, &objective) {
             if cost < best_cost {
                 best_cost = cost;
@@ -177,7 +189,7 @@ fn nid_grid_search(
             }
         }
         step /= f64::from(half_steps.max(1));
-        half_steps = 2;
+        half_steps = options.nid_grid_refine_half_steps;
     }
     best
 }

@@ -24,6 +24,7 @@
 
 use glam::{DVec2, DVec3};
 
+use super::SolverOptions;
 use super::image::{EdgeLevel, SoftEdgeMaps};
 use super::nid::NidTerm;
 use crate::camera::CameraModel;
@@ -110,6 +111,14 @@ pub(crate) struct NidPart<'a> {
 /// Finite-difference steps of the NID term: rotation (rad) and translation (m).
 const NID_STEP: Vec6 = [3e-4, 3e-4, 3e-4, 3e-3, 3e-3, 3e-3];
 
+/// The NID Hessian's steps are this many times [`NID_STEP`]: coarser, to see past the
+/// histogram's roughness.
+const NID_HESSIAN_STEP_FACTOR: f64 = 4.0;
+
+/// Floor of a Hessian diagonal entry that the damping scales, and the damping added on top, so
+/// that a direction without curvature is still damped and the system stays solvable.
+const MIN_DAMPED_DIAGONAL: f64 = 1e-12;
+
 impl NidPart<'_> {
     /// `weight · NID` and its central-difference gradient.
     fn value_and_gradient(&self, level: &EdgeLevel, delta: &RigidTransform) -> (f64, Vec6) {
@@ -135,7 +144,7 @@ impl NidPart<'_> {
         level: &EdgeLevel,
         delta: &RigidTransform,
     ) -> Mat6 {
-        let h: Vec6 = std::array::from_fn(|i| 4.0 * NID_STEP[i]);
+        let h: Vec6 = std::array::from_fn(|i| NID_HESSIAN_STEP_FACTOR * NID_STEP[i]);
         let f = |a: usize, sa: f64, b: usize, sb: f64| {
             let mut step = ZERO6;
             step[a] += sa * h[a];
@@ -385,16 +394,18 @@ pub(crate) struct Minimum {
     pub iterations: usize,
 }
 
-/// Levenberg–Marquardt from `delta`, moving only the free parameters.
+/// Levenberg–Marquardt from `delta`, moving only the free parameters, for at most
+/// `max_iterations`.
 pub(crate) fn minimise(
     problem: &Problem<'_>,
     delta: RigidTransform,
     free: &FreeMask,
+    settings: &SolverOptions,
     max_iterations: usize,
 ) -> Minimum {
     let mut current = delta;
     let mut evaluation = problem.evaluate(&current);
-    let mut lambda = 1e-3;
+    let mut lambda = settings.initial_damping;
     let mut iterations = 0;
     while iterations < max_iterations && evaluation.cost.is_finite() {
         iterations += 1;
@@ -402,7 +413,7 @@ pub(crate) fn minimise(
         let mut b = evaluation.gradient;
         for i in 0..N {
             if free[i] {
-                a[i][i] += lambda * a[i][i].max(1e-12) + 1e-12;
+                a[i][i] += lambda * a[i][i].max(MIN_DAMPED_DIAGONAL) + MIN_DAMPED_DIAGONAL;
             } else {
                 for j in 0..N {
                     a[i][j] = 0.0;
@@ -413,8 +424,8 @@ pub(crate) fn minimise(
             }
         }
         let Some(step) = linalg::solve_spd(&a, &b) else {
-            lambda *= 10.0;
-            if lambda > 1e8 {
+            lambda *= settings.singular_damping_increase;
+            if lambda > settings.max_damping {
                 break;
             }
             continue;
@@ -426,17 +437,20 @@ pub(crate) fn minimise(
             let decrease = evaluation.cost - candidate_evaluation.cost;
             current = candidate;
             evaluation = candidate_evaluation;
-            lambda = (lambda / 3.0).max(1e-9);
+            lambda = (lambda / settings.damping_decrease).max(settings.min_damping);
             let rotation_step = (step[0] * step[0] + step[1] * step[1] + step[2] * step[2]).sqrt();
             let translation_step =
                 (step[3] * step[3] + step[4] * step[4] + step[5] * step[5]).sqrt();
-            let is_tiny_step = rotation_step < 2e-6 && translation_step < 2e-5;
-            if is_tiny_step || decrease < 1e-9 * evaluation.cost.abs().max(1.0) {
+            let is_tiny_step = rotation_step < settings.converged_rotation_step_rad
+                && translation_step < settings.converged_translation_step_m;
+            let is_tiny_decrease =
+                decrease < settings.converged_relative_decrease * evaluation.cost.abs().max(1.0);
+            if is_tiny_step || is_tiny_decrease {
                 break;
             }
         } else {
-            lambda *= 4.0;
-            if lambda > 1e8 {
+            lambda *= settings.damping_increase;
+            if lambda > settings.max_damping {
                 break;
             }
         }

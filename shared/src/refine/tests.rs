@@ -368,3 +368,17 @@ fn disagreement_beyond_both_uncertainties_widens_the_covariance() {
     let ratio = consistency_ratio(&far, &scene_covariance, &person, &free, 0.9);
     assert!((ratio - 9.0).abs() < 1e-9, "ratio {ratio}");
 }
+
+/// `--refine-options` files name only the fields they change: the others, the solver's
+/// included, take their defaults.
+#[test]
+fn options_json_with_a_few_fields_reads_the_rest_as_the_defaults() {
+    let options: RefineOptions =
+        serde_json::from_str(r#"{"nid_weight": 5000.0, "solver": {"max_iterations": 40}}"#)
+            .unwrap();
+    assert_eq!(options, RefineOptions::default());
+    let fewer: RefineOptions =
+        serde_json::from_str(r#"{"solver": {"max_iterations": 7}}"#).unwrap();
+    assert_eq!(fewer.solver.max_iterations, 7);
+    assert_eq!(fewer.solver.cross_check_max_iterations, 30);
+}

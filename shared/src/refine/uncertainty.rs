@@ -5,10 +5,17 @@
 // Index notation reads as the matrix algebra it is.
 #![allow(clippy::needless_range_loop)]
 
-use super::fusion::{PersonEstimate, restricted_to_free};
+use super::fusion::{NO_INFORMATION, PersonEstimate, ZERO_EIGENVALUE, restricted_to_free};
 use super::solver::FreeMask;
 use crate::linalg::{self, Mat6, N, Vec6, ZERO66};
 use crate::protocol::Uncertainty;
+
+/// Probabilities are kept this far inside `(0, 1)`, where the quantiles are finite.
+const PROBABILITY_MARGIN: f64 = 1e-6;
+
+/// Acklam's approximation switches to its tail form below this probability (and above one
+/// minus it).
+const ACKLAM_TAIL_PROBABILITY: f64 = 0.02425;
 
 /// `D² / k` when the squared Mahalanobis distance `D²` between the scene's and the person's
 /// estimates on the `k` free axes exceeds the χ²ₖ quantile at `confidence` (the two then
@@ -20,7 +27,7 @@ pub(super) fn consistency_ratio(
     free: &FreeMask,
     confidence: f64,
 ) -> f64 {
-    let person_covariance = linalg::pseudo_inverse_sym(&person.information, 1e-30);
+    let person_covariance = linalg::pseudo_inverse_sym(&person.information, ZERO_EIGENVALUE);
     let sum = restricted_to_free(&linalg::add(scene_covariance, &person_covariance), free);
     let difference: Vec6 = std::array::from_fn(|i| {
         if free[i] {
@@ -47,7 +54,7 @@ pub(super) fn consistency_ratio(
 /// are estimated given them: `C_ff = H_ff⁻¹ + K C_hh Kᵀ` with `K = H_ff⁻¹ H_fh`.
 pub(super) fn held_axes_covariance(posterior: &Mat6, free: &FreeMask, prior_sigma: &Vec6) -> Mat6 {
     let h_ff = restricted_to_free(posterior, free);
-    let inv_ff = linalg::pseudo_inverse_sym(&h_ff, 1e-18);
+    let inv_ff = linalg::pseudo_inverse_sym(&h_ff, NO_INFORMATION);
     let mut covariance = ZERO66;
     for i in 0..N {
         for j in 0..N {
@@ -119,7 +126,8 @@ pub(super) fn uncertainty_radii(covariance: &Mat6, confidence: f64) -> Uncertain
 
 /// Wilson–Hilferty approximation of the χ² quantile with `dof` degrees of freedom.
 fn chi_squared_quantile(dof: f64, probability: f64) -> f64 {
-    let z = standard_normal_quantile(probability.clamp(1e-6, 1.0 - 1e-6));
+    let z =
+        standard_normal_quantile(probability.clamp(PROBABILITY_MARGIN, 1.0 - PROBABILITY_MARGIN));
     let a = 2.0 / (9.0 * dof);
     (dof * (1.0 - a + z * a.sqrt()).powi(3)).max(0.0)
 }
@@ -155,7 +163,7 @@ fn standard_normal_quantile(p: f64) -> f64 {
         2.445134137142996,
         3.754408661907416,
     ];
-    let low = 0.02425;
+    let low = ACKLAM_TAIL_PROBABILITY;
     if p < low {
         let q = (-2.0 * p.ln()).sqrt();
         (((((C[0] * q + C[1]) * q + C[2]) * q + C[3]) * q + C[4]) * q + C[5])

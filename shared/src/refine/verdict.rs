@@ -118,8 +118,9 @@ fn require_inside_bound(
     scene: &SceneObservability,
     options: &RefineOptions,
 ) -> Result<(), Refusal> {
-    let is_on_bound = delta.rotation_angle_rad() > 0.95 * options.max_rotation_deg.to_radians()
-        || delta.translation_m.length() > 0.95 * options.max_translation_m;
+    let fraction = options.bound_fraction;
+    let is_on_bound = delta.rotation_angle_rad() > fraction * options.max_rotation_deg.to_radians()
+        || delta.translation_m.length() > fraction * options.max_translation_m;
     if !is_on_bound {
         return Ok(());
     }
