@@ -172,27 +172,86 @@ pub fn lidar_edges(cloud: &PointCloud, params: &LidarEdgeParams) -> LidarEdges {
         azimuth_step_rad: 0.0,
         elevation_step_rad: 0.0,
     };
-    let Ok(rings) = assign_rings(cloud, params.min_range_m) else {
+    let Some(rows) = RingRows::of(cloud, params) else {
         return empty;
     };
-    let num_rows = rings.num_rows as usize;
-    if num_rows == 0 {
-        return empty;
+    let max_gap_rad = params.max_gap_steps * rows.azimuth_step_rad;
+    let intensity = cloud
+        .intensities
+        .as_ref()
+        .filter(|i| i.len() == rows.positions.len())
+        .and_then(|intensities| {
+            intensity_step_threshold(&rows.rows, intensities, max_gap_rad, params)
+        });
+    let rules = EdgeRules {
+        params,
+        positions: &rows.positions,
+        directions: &rows.directions,
+        max_gap_rad,
+        intensity,
+    };
+    let mut raw: Vec<RawEdge> = Vec::new();
+    for (row_id, row) in rows.rows.iter().enumerate() {
+        rules.edges_along_ring(row_id, row, &mut raw);
     }
-    let positions: Vec<DVec3> = cloud
-        .positions_m
-        .iter()
-        .map(|p| DVec3::new(f64::from(p[0]), f64::from(p[1]), f64::from(p[2])))
-        .collect();
-    let mut rows: Vec<Row> = (0..num_rows)
-        .map(|_| Row {
-            azimuth: Vec::new(),
-            index: Vec::new(),
-            range: Vec::new(),
-        })
-        .collect();
-    let mut row_elevation_sum = vec![0.0; num_rows];
-    {
+    rules.depth_edges_across_rings(&rows.rows, rows.azimuth_step_rad, &mut raw);
+    // One edge per point and side: across rings, several points of a row can find the same
+    // nearest point in the next.
+    raw.sort_by(|a, b| {
+        (a.kind as u8, a.row)
+            .cmp(&(b.kind as u8, b.row))
+            .then(a.azimuth.total_cmp(&b.azimuth))
+    });
+    raw.dedup_by(|b, a| {
+        a.kind == b.kind
+            && a.row == b.row
+            && (a.azimuth - b.azimuth).abs() < 1e-9
+            && a.side == b.side
+    });
+    let num_rows = rows.rows.len();
+    let edges = link_edges(&raw, num_rows, rows.azimuth_step_rad, params);
+    LidarEdges {
+        edges,
+        num_rows: num_rows as u32,
+        azimuth_step_rad: rows.azimuth_step_rad,
+        elevation_step_rad: rows.elevation_step_rad,
+    }
+}
+
+/// The cloud's points sorted into rows (rings) by azimuth, and the sampling steps.
+struct RingRows {
+    rows: Vec<Row>,
+    /// Every point of the cloud, lidar frame.
+    positions: Vec<DVec3>,
+    /// Every point's unit direction from the lidar.
+    directions: Vec<DVec3>,
+    /// Typical azimuth step between neighbours on a ring, radians.
+    azimuth_step_rad: f64,
+    /// Typical elevation step between neighbouring rows, radians.
+    elevation_step_rad: f64,
+}
+
+impl RingRows {
+    /// The rows of `cloud`, or `None` when it has no rings or no azimuth step can be measured.
+    fn of(cloud: &PointCloud, params: &LidarEdgeParams) -> Option<Self> {
+        let rings = assign_rings(cloud, params.min_range_m).ok()?;
+        let num_rows = rings.num_rows as usize;
+        if num_rows == 0 {
+            return None;
+        }
+        let positions: Vec<DVec3> = cloud
+            .positions_m
+            .iter()
+            .map(|p| DVec3::new(f64::from(p[0]), f64::from(p[1]), f64::from(p[2])))
+            .collect();
+        let mut rows: Vec<Row> = (0..num_rows)
+            .map(|_| Row {
+                azimuth: Vec::new(),
+                index: Vec::new(),
+                range: Vec::new(),
+            })
+            .collect();
+        let mut row_elevation_sum = vec![0.0; num_rows];
         let mut entries: Vec<Vec<(f64, usize)>> = vec![Vec::new(); num_rows];
         for (i, row) in rings.row_of_point.iter().enumerate() {
             if let Some(row) = row {
@@ -208,281 +267,360 @@ pub fn lidar_edges(cloud: &PointCloud, params: &LidarEdgeParams) -> LidarEdges {
             row.range = e.iter().map(|x| positions[x.1].length()).collect();
             row.index = e.into_iter().map(|x| x.1).collect();
         }
-    }
-    let elevation_step_rad = {
-        let means: Vec<f64> = rows
+        let elevation_step_rad = elevation_step(&rows, &row_elevation_sum);
+        let azimuth_step_rad = azimuth_step(&rows)?;
+        let directions = positions
             .iter()
-            .zip(&row_elevation_sum)
-            .filter(|(r, _)| !r.index.is_empty())
-            .map(|(r, s)| s / r.index.len() as f64)
+            .map(|p| p.try_normalize().unwrap_or(DVec3::X))
             .collect();
-        let mut steps: Vec<f64> = means.windows(2).map(|w| (w[1] - w[0]).abs()).collect();
-        median(&mut steps).unwrap_or(0.0)
-    };
-    let azimuth_step_rad = {
-        let mut steps = Vec::new();
-        for row in &rows {
-            for w in row.azimuth.windows(2).step_by(7) {
-                let d = w[1] - w[0];
-                if d > 1e-7 {
-                    steps.push(d);
-                }
+        Some(Self {
+            rows,
+            positions,
+            directions,
+            azimuth_step_rad,
+            elevation_step_rad,
+        })
+    }
+}
+
+/// The median step between the mean elevations of neighbouring non-empty rows (0 with fewer
+/// than two).
+fn elevation_step(rows: &[Row], row_elevation_sum: &[f64]) -> f64 {
+    let means: Vec<f64> = rows
+        .iter()
+        .zip(row_elevation_sum)
+        .filter(|(r, _)| !r.index.is_empty())
+        .map(|(r, s)| s / r.index.len() as f64)
+        .collect();
+    let mut steps: Vec<f64> = means.windows(2).map(|w| (w[1] - w[0]).abs()).collect();
+    median(&mut steps).unwrap_or(0.0)
+}
+
+/// The median azimuth step between neighbours on a ring (every seventh pair, which is plenty);
+/// `None` when no row has two points apart.
+fn azimuth_step(rows: &[Row]) -> Option<f64> {
+    let mut steps = Vec::new();
+    for row in rows {
+        for w in row.azimuth.windows(2).step_by(7) {
+            let d = w[1] - w[0];
+            if d > 1e-7 {
+                steps.push(d);
             }
         }
-        match median(&mut steps) {
-            Some(s) => s,
-            None => return empty,
+    }
+    median(&mut steps)
+}
+
+/// Neighbours along one row: the next and previous entries in azimuth (wrapping) no further
+/// than the largest gap.
+struct RingWalk<'a> {
+    row: &'a Row,
+    max_gap_rad: f64,
+}
+
+impl RingWalk<'_> {
+    /// Neighbour k+1 of k (wrapping), if close enough in azimuth.
+    fn next(&self, k: usize) -> Option<usize> {
+        let n = self.row.index.len();
+        let j = (k + 1) % n;
+        let gap = (self.row.azimuth[j] - self.row.azimuth[k]).rem_euclid(std::f64::consts::TAU);
+        (gap > 0.0 && gap <= self.max_gap_rad).then_some(j)
+    }
+
+    /// Neighbour k−1 of k (wrapping), if close enough in azimuth.
+    fn prev(&self, k: usize) -> Option<usize> {
+        let n = self.row.index.len();
+        let j = (k + n - 1) % n;
+        let gap = (self.row.azimuth[k] - self.row.azimuth[j]).rem_euclid(std::f64::consts::TAU);
+        (gap > 0.0 && gap <= self.max_gap_rad).then_some(j)
+    }
+
+    /// The neighbour towards higher or lower azimuth.
+    fn step(&self, k: usize, towards_higher: bool) -> Option<usize> {
+        if towards_higher {
+            self.next(k)
+        } else {
+            self.prev(k)
         }
-    };
-    let max_gap = params.max_gap_steps * azimuth_step_rad;
-    let silhouette = |near: DVec3, far: DVec3| {
-        (near + params.silhouette_fraction * (far - near))
+    }
+}
+
+/// The edge rules (see the module documentation) and what they share.
+struct EdgeRules<'a> {
+    params: &'a LidarEdgeParams,
+    /// Every point of the cloud, lidar frame.
+    positions: &'a [DVec3],
+    /// Every point's unit direction from the lidar.
+    directions: &'a [DVec3],
+    /// Neighbours along a ring are at most this far apart in azimuth, radians.
+    max_gap_rad: f64,
+    /// The reflectances and the smallest step that is an edge, when the cloud has usable ones.
+    intensity: Option<(&'a [f32], f64)>,
+}
+
+impl EdgeRules<'_> {
+    /// The smallest range jump that is a depth edge with its near side at `near` metres.
+    fn jump_threshold(&self, near: f64) -> f64 {
+        self.params
+            .depth_jump_min_m
+            .max(self.params.depth_jump_min_ratio * near)
+    }
+
+    /// The direction of a depth edge's silhouette between the near and the far beam.
+    fn silhouette(&self, near: DVec3, far: DVec3) -> DVec3 {
+        (near + self.params.silhouette_fraction * (far - near))
             .try_normalize()
             .unwrap_or(near)
-    };
-    let directions: Vec<DVec3> = positions
-        .iter()
-        .map(|p| p.try_normalize().unwrap_or(DVec3::X))
-        .collect();
-    let intensity_threshold = cloud
-        .intensities
-        .as_ref()
-        .filter(|i| i.len() == positions.len())
-        .and_then(|intensities| intensity_step_threshold(&rows, intensities, max_gap, params));
+    }
 
-    // Raw edges: (row, azimuth, range, kind, side, edge).
-    let mut raw: Vec<RawEdge> = Vec::new();
-    let jump_threshold = |near: f64| {
-        params
-            .depth_jump_min_m
-            .max(params.depth_jump_min_ratio * near)
-    };
-    for (row_id, row) in rows.iter().enumerate() {
+    /// The depth and intensity edges between neighbours of one row.
+    fn edges_along_ring(&self, row_id: usize, row: &Row, raw: &mut Vec<RawEdge>) {
         let n = row.index.len();
         if n < 4 {
-            continue;
+            return;
         }
-        // Neighbour k+1 of k (wrapping) if close enough in azimuth.
-        let next = |k: usize| -> Option<usize> {
-            let j = (k + 1) % n;
-            let gap = (row.azimuth[j] - row.azimuth[k]).rem_euclid(std::f64::consts::TAU);
-            (gap > 0.0 && gap <= max_gap).then_some(j)
-        };
-        let prev = |k: usize| -> Option<usize> {
-            let j = (k + n - 1) % n;
-            let gap = (row.azimuth[k] - row.azimuth[j]).rem_euclid(std::f64::consts::TAU);
-            (gap > 0.0 && gap <= max_gap).then_some(j)
+        let walk = RingWalk {
+            row,
+            max_gap_rad: self.max_gap_rad,
         };
         for a in 0..n {
-            let Some(b) = next(a) else { continue };
-            let (ra, rb) = (row.range[a], row.range[b]);
-            // Depth edge, the near side on `a` (its surface continuing towards lower azimuth) or
-            // on `b` (continuing towards higher azimuth).
-            let step =
-                |k: usize, towards_higher: bool| if towards_higher { next(k) } else { prev(k) };
-            let candidates = [(a, b, false, 1.0), (b, a, true, -1.0)];
-            let mut is_depth_edge = false;
-            for (near, far, near_side_is_higher, side) in candidates {
-                let (r_near, r_far) = (row.range[near], row.range[far]);
-                let jump = r_far - r_near;
-                if jump <= jump_threshold(r_near) || r_near > params.max_range_m {
-                    continue;
-                }
-                // The near surface continues smoothly for a few points...
-                let tolerance = params.continuity_fraction * jump;
-                let mut k = near;
-                let mut is_continuous = true;
-                for _ in 0..params.near_support_points {
-                    match step(k, near_side_is_higher) {
-                        Some(j) if (row.range[j] - row.range[k]).abs() <= tolerance => k = j,
-                        _ => {
-                            is_continuous = false;
-                            break;
-                        }
-                    }
-                }
-                if !is_continuous || (row.range[k] - r_near).abs() > 1.5 * tolerance {
-                    continue;
-                }
-                // ...and the far side is not a lone far return (a hole in foliage).
-                let beyond_far = step(far, !near_side_is_higher);
-                if beyond_far.is_none_or(|j| row.range[j] < r_near + 0.5 * jump) {
-                    continue;
-                }
-                let (i_near, i_far) = (row.index[near], row.index[far]);
-                let direction = silhouette(directions[i_near], directions[i_far]);
-                raw.push(RawEdge {
-                    row: row_id,
-                    azimuth: row.azimuth[near],
-                    range: r_near,
-                    kind: EdgeKind::DepthAlongRing,
-                    side,
-                    point: direction * r_near,
-                    probe: (directions[i_far] - directions[i_near]) * r_near,
-                });
-                is_depth_edge = true;
+            let Some(b) = walk.next(a) else { continue };
+            let is_depth_edge = self.depth_edges_along_ring(row_id, &walk, a, b, raw);
+            if !is_depth_edge {
+                self.intensity_edge_along_ring(row_id, &walk, a, b, raw);
             }
-            // Intensity step on one surface.
-            let Some((intensities, threshold)) = intensity_threshold.as_ref().map(|t| (t.0, t.1))
-            else {
-                continue;
-            };
-            if is_depth_edge
-                || (ra - rb).abs() > 0.05 * ra.min(rb) + 0.1
-                || ra.max(rb) > params.max_range_m
-            {
-                continue;
-            }
-            let (ia, ib) = (row.index[a], row.index[b]);
-            let step_size = f64::from(intensities[ib]) - f64::from(intensities[ia]);
-            if step_size.abs() <= threshold {
-                continue;
-            }
-            // Flat on both sides: a step, not texture.
-            let is_flat = |from: usize, towards_higher: bool| {
-                let level = f64::from(intensities[row.index[from]]);
-                let mut k = from;
-                for _ in 0..params.intensity_support_points {
-                    match step(k, towards_higher) {
-                        Some(j)
-                            if (f64::from(intensities[row.index[j]]) - level).abs()
-                                <= 0.35 * step_size.abs()
-                                && (row.range[j] - row.range[k]).abs()
-                                    < 0.05 * row.range[k] + 0.1 =>
-                        {
-                            k = j;
-                        }
-                        _ => return false,
-                    }
-                }
-                true
-            };
-            if !is_flat(a, false) || !is_flat(b, true) {
-                continue;
-            }
-            raw.push(RawEdge {
-                row: row_id,
-                azimuth: 0.5 * (row.azimuth[a] + row.azimuth[b]),
-                range: 0.5 * (ra + rb),
-                kind: EdgeKind::Intensity,
-                side: step_size.signum(),
-                point: 0.5 * (positions[ia] + positions[ib]),
-                probe: positions[ib] - positions[ia],
-            });
         }
     }
-    // Depth edges across rings: row r and the row above.
-    let max_vertical_offset = 1.5 * azimuth_step_rad;
-    for lower in 0..num_rows.saturating_sub(1) {
-        let upper = lower + 1;
-        if rows[lower].index.is_empty() || rows[upper].index.is_empty() {
-            continue;
-        }
-        for a in 0..rows[lower].index.len() {
-            let azimuth = rows[lower].azimuth[a];
-            let Some((b, offset)) = rows[upper].nearest(azimuth) else {
-                continue;
-            };
-            if offset > max_vertical_offset {
-                continue;
-            }
-            let (ra, rb) = (rows[lower].range[a], rows[upper].range[b]);
-            // (near row, near pos, far row, far pos, row beyond the near one)
-            let (near_row, near, far_row, far, beyond) = if ra < rb {
-                (lower, a, upper, b, lower.checked_sub(1))
-            } else {
-                (
-                    upper,
-                    b,
-                    lower,
-                    a,
-                    (upper + 1 < num_rows).then_some(upper + 1),
-                )
-            };
-            let r_near = ra.min(rb);
-            let jump = ra.max(rb) - r_near;
-            if jump <= jump_threshold(r_near) || r_near > params.max_range_m {
+
+    /// Depth edges between neighbours `a` and `b` (next in azimuth), the near side on `a` (its
+    /// surface continuing towards lower azimuth) or on `b` (continuing towards higher azimuth).
+    /// True when there is one.
+    fn depth_edges_along_ring(
+        &self,
+        row_id: usize,
+        walk: &RingWalk<'_>,
+        a: usize,
+        b: usize,
+        raw: &mut Vec<RawEdge>,
+    ) -> bool {
+        let params = self.params;
+        let row = walk.row;
+        let candidates = [(a, b, false, 1.0), (b, a, true, -1.0)];
+        let mut is_depth_edge = false;
+        for (near, far, near_side_is_higher, side) in candidates {
+            let (r_near, r_far) = (row.range[near], row.range[far]);
+            let jump = r_far - r_near;
+            if jump <= self.jump_threshold(r_near) || r_near > params.max_range_m {
                 continue;
             }
-            let Some(beyond) = beyond else { continue };
-            let near_azimuth = rows[near_row].azimuth[near];
+            // The near surface continues smoothly for a few points...
             let tolerance = params.continuity_fraction * jump;
-            // The near surface continues over the next rows away from the far one...
+            let mut k = near;
             let mut is_continuous = true;
-            let mut previous_range = r_near;
-            let mut row_beyond = Some(beyond);
-            for _ in 0..params.near_support_points.min(2) {
-                let Some(next_row) = row_beyond else {
-                    is_continuous = false;
-                    break;
-                };
-                match rows[next_row].nearest(near_azimuth) {
-                    Some((other, offset))
-                        if offset <= max_vertical_offset
-                            && (rows[next_row].range[other] - previous_range).abs()
-                                <= tolerance =>
-                    {
-                        previous_range = rows[next_row].range[other];
-                    }
+            for _ in 0..params.near_support_points {
+                match walk.step(k, near_side_is_higher) {
+                    Some(j) if (row.range[j] - row.range[k]).abs() <= tolerance => k = j,
                     _ => {
                         is_continuous = false;
                         break;
                     }
                 }
-                row_beyond = if next_row < near_row {
-                    next_row.checked_sub(1)
-                } else {
-                    (next_row + 1 < num_rows).then_some(next_row + 1)
-                };
             }
-            if !is_continuous {
+            if !is_continuous || (row.range[k] - r_near).abs() > 1.5 * tolerance {
                 continue;
             }
-            // ...and the far side is not a lone far return.
-            let beyond_far = if far_row > near_row {
-                (far_row + 1 < num_rows).then_some(far_row + 1)
-            } else {
-                far_row.checked_sub(1)
-            };
-            let far_continues = beyond_far
-                .and_then(|r| rows[r].nearest(near_azimuth))
-                .is_some_and(|(other, offset)| {
-                    let r = beyond_far.map_or(0, |r| r);
-                    offset <= max_vertical_offset && rows[r].range[other] >= r_near + 0.5 * jump
-                });
-            if !far_continues {
+            // ...and the far side is not a lone far return (a hole in foliage).
+            let beyond_far = walk.step(far, !near_side_is_higher);
+            if beyond_far.is_none_or(|j| row.range[j] < r_near + 0.5 * jump) {
                 continue;
             }
-            let (i_near, i_far) = (rows[near_row].index[near], rows[far_row].index[far]);
-            let direction = silhouette(directions[i_near], directions[i_far]);
+            let (i_near, i_far) = (row.index[near], row.index[far]);
+            let direction = self.silhouette(self.directions[i_near], self.directions[i_far]);
             raw.push(RawEdge {
-                row: near_row,
-                azimuth: near_azimuth,
+                row: row_id,
+                azimuth: row.azimuth[near],
                 range: r_near,
-                kind: EdgeKind::DepthAcrossRings,
-                side: if far_row > near_row { 1.0 } else { -1.0 },
+                kind: EdgeKind::DepthAlongRing,
+                side,
                 point: direction * r_near,
-                probe: (directions[i_far] - directions[i_near]) * r_near,
+                probe: (self.directions[i_far] - self.directions[i_near]) * r_near,
             });
+            is_depth_edge = true;
+        }
+        is_depth_edge
+    }
+
+    /// A reflectance step between neighbours `a` and `b` (next in azimuth) on one surface, flat
+    /// on both sides (a step, not texture).
+    fn intensity_edge_along_ring(
+        &self,
+        row_id: usize,
+        walk: &RingWalk<'_>,
+        a: usize,
+        b: usize,
+        raw: &mut Vec<RawEdge>,
+    ) {
+        let Some((intensities, threshold)) = self.intensity else {
+            return;
+        };
+        let params = self.params;
+        let row = walk.row;
+        let (ra, rb) = (row.range[a], row.range[b]);
+        if (ra - rb).abs() > 0.05 * ra.min(rb) + 0.1 || ra.max(rb) > params.max_range_m {
+            return;
+        }
+        let (ia, ib) = (row.index[a], row.index[b]);
+        let step_size = f64::from(intensities[ib]) - f64::from(intensities[ia]);
+        if step_size.abs() <= threshold {
+            return;
+        }
+        let is_flat = |from: usize, towards_higher: bool| {
+            let level = f64::from(intensities[row.index[from]]);
+            let mut k = from;
+            for _ in 0..params.intensity_support_points {
+                match walk.step(k, towards_higher) {
+                    Some(j)
+                        if (f64::from(intensities[row.index[j]]) - level).abs()
+                            <= 0.35 * step_size.abs()
+                            && (row.range[j] - row.range[k]).abs() < 0.05 * row.range[k] + 0.1 =>
+                    {
+                        k = j;
+                    }
+                    _ => return false,
+                }
+            }
+            true
+        };
+        if !is_flat(a, false) || !is_flat(b, true) {
+            return;
+        }
+        raw.push(RawEdge {
+            row: row_id,
+            azimuth: 0.5 * (row.azimuth[a] + row.azimuth[b]),
+            range: 0.5 * (ra + rb),
+            kind: EdgeKind::Intensity,
+            side: step_size.signum(),
+            point: 0.5 * (self.positions[ia] + self.positions[ib]),
+            probe: self.positions[ib] - self.positions[ia],
+        });
+    }
+
+    /// Depth edges between each row and the row above.
+    fn depth_edges_across_rings(
+        &self,
+        rows: &[Row],
+        azimuth_step_rad: f64,
+        raw: &mut Vec<RawEdge>,
+    ) {
+        let max_vertical_offset = 1.5 * azimuth_step_rad;
+        for lower in 0..rows.len().saturating_sub(1) {
+            let upper = lower + 1;
+            if rows[lower].index.is_empty() || rows[upper].index.is_empty() {
+                continue;
+            }
+            for a in 0..rows[lower].index.len() {
+                self.depth_edge_across_rings(rows, lower, a, max_vertical_offset, raw);
+            }
         }
     }
-    raw.sort_by(|a, b| {
-        (a.kind as u8, a.row)
-            .cmp(&(b.kind as u8, b.row))
-            .then(a.azimuth.total_cmp(&b.azimuth))
-    });
-    raw.dedup_by(|b, a| {
-        a.kind == b.kind
-            && a.row == b.row
-            && (a.azimuth - b.azimuth).abs() < 1e-9
-            && a.side == b.side
-    });
-    let edges = link_edges(&raw, num_rows, azimuth_step_rad, params);
-    LidarEdges {
-        edges,
-        num_rows: num_rows as u32,
-        azimuth_step_rad,
-        elevation_step_rad,
+
+    /// A depth edge between point `a` of row `lower` and the nearest-azimuth point of the row
+    /// above, at most `max_vertical_offset` (radians) aside.
+    fn depth_edge_across_rings(
+        &self,
+        rows: &[Row],
+        lower: usize,
+        a: usize,
+        max_vertical_offset: f64,
+        raw: &mut Vec<RawEdge>,
+    ) {
+        let params = self.params;
+        let num_rows = rows.len();
+        let upper = lower + 1;
+        let azimuth = rows[lower].azimuth[a];
+        let Some((b, offset)) = rows[upper].nearest(azimuth) else {
+            return;
+        };
+        if offset > max_vertical_offset {
+            return;
+        }
+        let (ra, rb) = (rows[lower].range[a], rows[upper].range[b]);
+        // (near row, near pos, far row, far pos, row beyond the near one)
+        let (near_row, near, far_row, far, beyond) = if ra < rb {
+            (lower, a, upper, b, lower.checked_sub(1))
+        } else {
+            (
+                upper,
+                b,
+                lower,
+                a,
+                (upper + 1 < num_rows).then_some(upper + 1),
+            )
+        };
+        let r_near = ra.min(rb);
+        let jump = ra.max(rb) - r_near;
+        if jump <= self.jump_threshold(r_near) || r_near > params.max_range_m {
+            return;
+        }
+        let Some(beyond) = beyond else { return };
+        let near_azimuth = rows[near_row].azimuth[near];
+        let tolerance = params.continuity_fraction * jump;
+        // The near surface continues over the next rows away from the far one...
+        let mut is_continuous = true;
+        let mut previous_range = r_near;
+        let mut row_beyond = Some(beyond);
+        for _ in 0..params.near_support_points.min(2) {
+            let Some(next_row) = row_beyond else {
+                is_continuous = false;
+                break;
+            };
+            match rows[next_row].nearest(near_azimuth) {
+                Some((other, offset))
+                    if offset <= max_vertical_offset
+                        && (rows[next_row].range[other] - previous_range).abs() <= tolerance =>
+                {
+                    previous_range = rows[next_row].range[other];
+                }
+                _ => {
+                    is_continuous = false;
+                    break;
+                }
+            }
+            row_beyond = if next_row < near_row {
+                next_row.checked_sub(1)
+            } else {
+                (next_row + 1 < num_rows).then_some(next_row + 1)
+            };
+        }
+        if !is_continuous {
+            return;
+        }
+        // ...and the far side is not a lone far return.
+        let beyond_far = if far_row > near_row {
+            (far_row + 1 < num_rows).then_some(far_row + 1)
+        } else {
+            far_row.checked_sub(1)
+        };
+        let far_continues = beyond_far
+            .and_then(|r| rows[r].nearest(near_azimuth))
+            .is_some_and(|(other, offset)| {
+                let r = beyond_far.map_or(0, |r| r);
+                offset <= max_vertical_offset && rows[r].range[other] >= r_near + 0.5 * jump
+            });
+        if !far_continues {
+            return;
+        }
+        let (i_near, i_far) = (rows[near_row].index[near], rows[far_row].index[far]);
+        let direction = self.silhouette(self.directions[i_near], self.directions[i_far]);
+        raw.push(RawEdge {
+            row: near_row,
+            azimuth: near_azimuth,
+            range: r_near,
+            kind: EdgeKind::DepthAcrossRings,
+            side: if far_row > near_row { 1.0 } else { -1.0 },
+            point: direction * r_near,
+            probe: (self.directions[i_far] - self.directions[i_near]) * r_near,
+        });
     }
 }
 
