@@ -29,6 +29,28 @@ use glam::DVec3;
 use crate::mesh::assign_rings;
 use crate::scan::PointCloud;
 
+/// The reflectance's span is measured between these percentiles of its values.
+const REFLECTANCE_PERCENTILES: (usize, usize) = (2, 98);
+
+/// The azimuth step is measured on every this many neighbour pairs (plenty, and quicker).
+const AZIMUTH_STEP_SAMPLE_STRIDE: usize = 7;
+
+/// Neighbours closer in azimuth than this (radians) are duplicates, not a step.
+const MIN_AZIMUTH_STEP_RAD: f64 = 1e-7;
+
+/// The reflectance's noise is measured on every this many neighbour pairs.
+const NOISE_SAMPLE_STRIDE: usize = 3;
+
+/// No reflectance edges with fewer neighbour pairs on one surface to measure the noise on.
+const MIN_NOISE_PAIRS: usize = 100;
+
+/// The median of `|a − b|` for two independent Gaussian samples of σ 1:
+/// `Φ⁻¹(¾) · √2 ≈ 0.6745 · √2`.
+const MEDIAN_ABS_DIFFERENCE_PER_SIGMA: f64 = 0.6745 * std::f64::consts::SQRT_2;
+
+/// Raw edges of one kind, row and side closer in azimuth than this (radians) are one.
+const SAME_EDGE_AZIMUTH_RAD: f64 = 1e-9;
+
 /// What made an edge point.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
 pub enum EdgeKind {
@@ -72,8 +94,22 @@ pub struct LidarEdgeParams {
     pub depth_jump_min_ratio: f64,
     /// Along the near surface, neighbouring ranges differ by at most this fraction of the jump.
     pub continuity_fraction: f64,
-    /// The near surface must continue for this many points (rows, at most 2, across rings).
+    /// The near surface must continue for this many points (across rings: rows, at most
+    /// [`Self::max_near_support_rows`]).
     pub near_support_points: usize,
+    /// Across rings, the near surface is followed over at most this many rows.
+    pub max_near_support_rows: usize,
+    /// The near surface's last support point lies within this many continuity tolerances of
+    /// the near range (a surface whose range keeps drifting is seen at a grazing angle).
+    pub near_end_tolerance_factor: f64,
+    /// Beyond the far point, the range stays at least this fraction of the jump behind the near
+    /// range; else the far point is a lone return through a gap (a hole in foliage).
+    pub far_side_fraction: f64,
+    /// Across rings, a point's partner in the neighbouring row is at most this many azimuth
+    /// steps aside.
+    pub across_offset_steps: f64,
+    /// Rows with fewer points have no edges along them.
+    pub min_row_points: usize,
     /// Where between the near beam (0) and the far beam (1) a depth edge's silhouette is placed.
     /// Beam divergence lets the last near return graze the object, so the silhouette lies nearer
     /// to the near beam than half-way.
@@ -82,10 +118,30 @@ pub struct LidarEdgeParams {
     pub intensity_support_points: usize,
     /// Reflectance steps must exceed this many noise standard deviations.
     pub intensity_noise_factor: f64,
+    /// Reflectance steps must also exceed this fraction of the reflectance's span (between
+    /// [`REFLECTANCE_PERCENTILES`]), so that a noise-free cloud does not make every tiny step
+    /// an edge.
+    pub min_intensity_step_of_span: f64,
+    /// On the flat sides of a reflectance step, the reflectance stays within this fraction of
+    /// the step of its level.
+    pub flat_fraction: f64,
+    /// Neighbours lie on one surface (for reflectance steps and the reflectance's noise) when
+    /// their ranges differ by less than this fraction of the range plus
+    /// [`Self::same_surface_range_m`].
+    pub same_surface_range_ratio: f64,
+    /// See [`Self::same_surface_range_ratio`], metres.
+    pub same_surface_range_m: f64,
     /// Neighbours along a ring are at most this many typical azimuth steps apart.
     pub max_gap_steps: f64,
     /// Edges link to edges in the neighbouring rows at most this many azimuth steps away.
     pub link_window_steps: f64,
+    /// Edges across rings link to edges of the same row at most this many azimuth steps away.
+    pub across_link_window_steps: f64,
+    /// Linked edges' ranges differ by less than this fraction of the range plus
+    /// [`Self::link_range_m`].
+    pub link_range_ratio: f64,
+    /// See [`Self::link_range_ratio`], metres.
+    pub link_range_m: f64,
     /// Weight of depth edges along a ring.
     pub depth_weight: f64,
     /// Weight of depth edges across rings.
@@ -107,17 +163,41 @@ impl Default for LidarEdgeParams {
             depth_jump_min_ratio: 0.0,
             continuity_fraction: 0.3,
             near_support_points: 3,
+            max_near_support_rows: 2,
+            near_end_tolerance_factor: 1.5,
+            far_side_fraction: 0.5,
+            across_offset_steps: 1.5,
+            min_row_points: 4,
             silhouette_fraction: 0.35,
             intensity_support_points: 2,
             intensity_noise_factor: 4.0,
+            min_intensity_step_of_span: 0.05,
+            flat_fraction: 0.35,
+            same_surface_range_ratio: 0.05,
+            same_surface_range_m: 0.1,
             max_gap_steps: 3.5,
             link_window_steps: 8.0,
+            across_link_window_steps: 3.0,
+            link_range_ratio: 0.1,
+            link_range_m: 0.3,
             depth_weight: 1.0,
             depth_across_weight: 1.0,
             intensity_weight: 0.5,
             one_link_factor: 0.8,
             unlinked_factor: 0.4,
         }
+    }
+}
+
+impl LidarEdgeParams {
+    /// How far apart (metres) the ranges of neighbours on one surface may be, near `range_m`.
+    fn same_surface_tolerance_m(&self, range_m: f64) -> f64 {
+        self.same_surface_range_ratio * range_m + self.same_surface_range_m
+    }
+
+    /// How far apart (metres) the ranges of linked edges may be, near `range_m`.
+    fn link_range_tolerance_m(&self, range_m: f64) -> f64 {
+        self.link_range_ratio * range_m + self.link_range_m
     }
 }
 
@@ -205,7 +285,7 @@ pub fn lidar_edges(cloud: &PointCloud, params: &LidarEdgeParams) -> LidarEdges {
     raw.dedup_by(|b, a| {
         a.kind == b.kind
             && a.row == b.row
-            && (a.azimuth - b.azimuth).abs() < 1e-9
+            && (a.azimuth - b.azimuth).abs() < SAME_EDGE_AZIMUTH_RAD
             && a.side == b.side
     });
     let num_rows = rows.rows.len();
@@ -296,14 +376,14 @@ fn elevation_step(rows: &[Row], row_elevation_sum: &[f64]) -> f64 {
     median(&mut steps).unwrap_or(0.0)
 }
 
-/// The median azimuth step between neighbours on a ring (every seventh pair, which is plenty);
-/// `None` when no row has two points apart.
+/// The median azimuth step between neighbours on a ring; `None` when no row has two points
+/// apart.
 fn azimuth_step(rows: &[Row]) -> Option<f64> {
     let mut steps = Vec::new();
     for row in rows {
-        for w in row.azimuth.windows(2).step_by(7) {
+        for w in row.azimuth.windows(2).step_by(AZIMUTH_STEP_SAMPLE_STRIDE) {
             let d = w[1] - w[0];
-            if d > 1e-7 {
+            if d > MIN_AZIMUTH_STEP_RAD {
                 steps.push(d);
             }
         }
@@ -376,7 +456,7 @@ impl EdgeRules<'_> {
     /// The depth and intensity edges between neighbours of one row.
     fn edges_along_ring(&self, row_id: usize, row: &Row, raw: &mut Vec<RawEdge>) {
         let n = row.index.len();
-        if n < 4 {
+        if n < self.params.min_row_points {
             return;
         }
         let walk = RingWalk {
@@ -426,12 +506,14 @@ impl EdgeRules<'_> {
                     }
                 }
             }
-            if !is_continuous || (row.range[k] - r_near).abs() > 1.5 * tolerance {
+            let end_tolerance = params.near_end_tolerance_factor * tolerance;
+            if !is_continuous || (row.range[k] - r_near).abs() > end_tolerance {
                 continue;
             }
             // ...and the far side is not a lone far return (a hole in foliage).
             let beyond_far = walk.step(far, !near_side_is_higher);
-            if beyond_far.is_none_or(|j| row.range[j] < r_near + 0.5 * jump) {
+            let far_side_m = r_near + params.far_side_fraction * jump;
+            if beyond_far.is_none_or(|j| row.range[j] < far_side_m) {
                 continue;
             }
             let (i_near, i_far) = (row.index[near], row.index[far]);
@@ -466,7 +548,8 @@ impl EdgeRules<'_> {
         let params = self.params;
         let row = walk.row;
         let (ra, rb) = (row.range[a], row.range[b]);
-        if (ra - rb).abs() > 0.05 * ra.min(rb) + 0.1 || ra.max(rb) > params.max_range_m {
+        let is_range_step = (ra - rb).abs() > params.same_surface_tolerance_m(ra.min(rb));
+        if is_range_step || ra.max(rb) > params.max_range_m {
             return;
         }
         let (ia, ib) = (row.index[a], row.index[b]);
@@ -481,8 +564,9 @@ impl EdgeRules<'_> {
                 match walk.step(k, towards_higher) {
                     Some(j)
                         if (f64::from(intensities[row.index[j]]) - level).abs()
-                            <= 0.35 * step_size.abs()
-                            && (row.range[j] - row.range[k]).abs() < 0.05 * row.range[k] + 0.1 =>
+                            <= params.flat_fraction * step_size.abs()
+                            && (row.range[j] - row.range[k]).abs()
+                                < params.same_surface_tolerance_m(row.range[k]) =>
                     {
                         k = j;
                     }
@@ -512,7 +596,7 @@ impl EdgeRules<'_> {
         azimuth_step_rad: f64,
         raw: &mut Vec<RawEdge>,
     ) {
-        let max_vertical_offset = 1.5 * azimuth_step_rad;
+        let max_vertical_offset = self.params.across_offset_steps * azimuth_step_rad;
         for lower in 0..rows.len().saturating_sub(1) {
             let upper = lower + 1;
             if rows[lower].index.is_empty() || rows[upper].index.is_empty() {
@@ -569,7 +653,7 @@ impl EdgeRules<'_> {
         let mut is_continuous = true;
         let mut previous_range = r_near;
         let mut row_beyond = Some(beyond);
-        for _ in 0..params.near_support_points.min(2) {
+        for _ in 0..params.near_support_points.min(params.max_near_support_rows) {
             let Some(next_row) = row_beyond else {
                 is_continuous = false;
                 break;
@@ -605,7 +689,8 @@ impl EdgeRules<'_> {
             .and_then(|r| rows[r].nearest(near_azimuth))
             .is_some_and(|(other, offset)| {
                 let r = beyond_far.map_or(0, |r| r);
-                offset <= max_vertical_offset && rows[r].range[other] >= r_near + 0.5 * jump
+                offset <= max_vertical_offset
+                    && rows[r].range[other] >= r_near + params.far_side_fraction * jump
             });
         if !far_continues {
             return;
@@ -646,11 +731,11 @@ fn intensity_step_threshold<'a>(
     let mut differences = Vec::new();
     let mut values = Vec::new();
     for row in rows {
-        for k in (1..row.index.len()).step_by(3) {
+        for k in (1..row.index.len()).step_by(NOISE_SAMPLE_STRIDE) {
             let (a, b) = (k - 1, k);
             let is_neighbour = row.azimuth[b] - row.azimuth[a] <= max_gap;
-            let is_continuous =
-                (row.range[a] - row.range[b]).abs() < 0.05 * row.range[a].min(row.range[b]) + 0.1;
+            let is_continuous = (row.range[a] - row.range[b]).abs()
+                < params.same_surface_tolerance_m(row.range[a].min(row.range[b]));
             if is_neighbour && is_continuous {
                 let (ia, ib) = (intensities[row.index[a]], intensities[row.index[b]]);
                 differences.push((f64::from(ib) - f64::from(ia)).abs());
@@ -658,13 +743,14 @@ fn intensity_step_threshold<'a>(
             }
         }
     }
-    if differences.len() < 100 {
+    if differences.len() < MIN_NOISE_PAIRS {
         return None;
     }
-    // Median of |a − b| for a Gaussian difference of two samples: 0.6745 · √2 · σ.
-    let noise = median(&mut differences)? / (0.6745 * std::f64::consts::SQRT_2);
+    let noise = median(&mut differences)? / MEDIAN_ABS_DIFFERENCE_PER_SIGMA;
     values.sort_by(f64::total_cmp);
-    let span = values[values.len() * 98 / 100] - values[values.len() * 2 / 100];
+    let (low_percentile, high_percentile) = REFLECTANCE_PERCENTILES;
+    let span =
+        values[values.len() * high_percentile / 100] - values[values.len() * low_percentile / 100];
     // Positive test, so that NaN fails it too.
     let has_spread = span > 0.0;
     if !has_spread {
@@ -672,7 +758,7 @@ fn intensity_step_threshold<'a>(
     }
     Some((
         intensities,
-        (params.intensity_noise_factor * noise).max(0.05 * span),
+        (params.intensity_noise_factor * noise).max(params.min_intensity_step_of_span * span),
     ))
 }
 
@@ -709,7 +795,7 @@ fn link_edges(
                     break;
                 }
                 let is_similar = candidate.side == e.side
-                    && (candidate.range - e.range).abs() < 0.1 * e.range + 0.3
+                    && (candidate.range - e.range).abs() < params.link_range_tolerance_m(e.range)
                     && index != exclude;
                 if is_similar && best.is_none_or(|(_, bd)| d < bd) {
                     best = Some((index, d));
@@ -732,11 +818,12 @@ fn link_edges(
                 ),
                 EdgeKind::DepthAcrossRings => {
                     // Neighbours in the same row, one on each side in azimuth.
-                    let window = 3.0 * azimuth_step_rad;
+                    let window = params.across_link_window_steps * azimuth_step_rad;
                     let key = e.kind as usize * num_rows + e.row;
                     let slice_start = start[key];
                     let is_similar = |c: &RawEdge| {
-                        c.side == e.side && (c.range - e.range).abs() < 0.1 * e.range + 0.3
+                        c.side == e.side
+                            && (c.range - e.range).abs() < params.link_range_tolerance_m(e.range)
                     };
                     let left = (slice_start..i)
                         .rev()
