@@ -178,8 +178,25 @@ fn car(rng: &mut ChaCha8Rng, centre: DVec2, length_m: f64) -> Vec<Primitive> {
 pub fn street(seed: u64) -> Scene {
     let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x5354_5245_4554);
     let mut primitives = Vec::new();
+    let ground = road(&mut rng);
+    // Sidewalks and the rows of buildings, right side (negative y) first.
+    let x_start_m = -rng.random_range(62.0..75.0);
+    let x_end_m = rng.random_range(92.0..108.0);
+    let walls = [
+        sidewalk_and_buildings(&mut rng, true, x_start_m, x_end_m, &mut primitives),
+        sidewalk_and_buildings(&mut rng, false, x_start_m, x_end_m, &mut primitives),
+    ];
+    primitives.extend(end_buildings(&mut rng, x_start_m, x_end_m));
+    for (side, walls) in walls.iter().enumerate() {
+        poles(&mut rng, side == 0, walls, &mut primitives);
+    }
+    cars(&mut rng, &mut primitives);
+    Scene::new(ground, primitives, sunlight(&mut rng))
+}
 
-    // The road and its markings.
+/// The road and its markings: lane lines (the centre one dashed) and sometimes a crosswalk
+/// ahead, with a stop line before it and a break in the lane lines across it.
+fn road(rng: &mut ChaCha8Rng) -> Ground {
     let mut painted_rects = Vec::new();
     let mut lane_line_breaks_m = Vec::new();
     if rng.random_bool(0.6) {
@@ -198,7 +215,7 @@ pub fn street(seed: u64) -> Scene {
         gap_m: 6.0,
         phase_m: rng.random_range(0.0..9.0),
     };
-    let ground = Ground {
+    Ground {
         road_y_min_m: ROAD_Y_MIN_M,
         road_y_max_m: ROAD_Y_MAX_M,
         lane_lines: vec![
@@ -221,56 +238,66 @@ pub fn street(seed: u64) -> Scene {
         lane_line_breaks_m,
         painted: painted_rects,
         texture_seed: rng.next_u64(),
-    };
-
-    // Sidewalks and the rows of buildings, right side (negative y) first.
-    let x_start_m = -rng.random_range(62.0..75.0);
-    let x_end_m = rng.random_range(92.0..108.0);
-    let mut walls: [Vec<Wall>; 2] = [Vec::new(), Vec::new()];
-    for (side, walls) in walls.iter_mut().enumerate() {
-        let is_right = side == 0;
-        // Unit step from the wall towards the street.
-        let toward_street = if is_right { 1.0 } else { -1.0 };
-        let curb_m = if is_right { ROAD_Y_MIN_M } else { ROAD_Y_MAX_M };
-        let sidewalk_m = rng.random_range(4.0..6.0);
-        let wall_base_m = curb_m - toward_street * sidewalk_m;
-        primitives.push(Primitive::Block(Block {
-            bounds: Aabb::new(
-                DVec3::new(x_start_m - 10.0, wall_base_m - toward_street * 1.0, 0.0),
-                DVec3::new(x_end_m + 10.0, curb_m, CURB_HEIGHT_M),
-            ),
-            material: BlockMaterial::Paving {
-                seed: rng.next_u64(),
-            },
-        }));
-        let mut x = x_start_m;
-        while x < x_end_m - 4.0 {
-            if rng.random_bool(0.12) {
-                x += rng.random_range(6.0..12.0);
-                continue;
-            }
-            let width_m = rng.random_range(8.0..22.0_f64).min(x_end_m - x);
-            let wall_y_m = wall_base_m - toward_street * rng.random_range(0.0..0.6);
-            let depth_m = rng.random_range(10.0..16.0);
-            let height_m = rng.random_range(7.0..26.0);
-            let bounds = Aabb::new(
-                DVec3::new(x, wall_y_m, 0.0),
-                DVec3::new(x + width_m, wall_y_m - toward_street * depth_m, height_m),
-            );
-            let front = VerticalFace {
-                axis: HorizontalAxis::Y,
-                is_positive: is_right,
-            };
-            primitives.push(Primitive::Facade(building(&mut rng, bounds, front)));
-            walls.push(Wall {
-                x_min_m: x,
-                x_max_m: x + width_m,
-                y_m: wall_y_m,
-            });
-            x += width_m + rng.random_range(0.0..0.3);
-        }
     }
-    // The buildings that close the street at both ends.
+}
+
+/// One side's raised sidewalk and its row of buildings from `x_start_m` to `x_end_m`, with
+/// side streets between some of them (the right side when `is_right`, at negative y); returns
+/// where the buildings' walls stand.
+fn sidewalk_and_buildings(
+    rng: &mut ChaCha8Rng,
+    is_right: bool,
+    x_start_m: f64,
+    x_end_m: f64,
+    primitives: &mut Vec<Primitive>,
+) -> Vec<Wall> {
+    let mut walls = Vec::new();
+    // Unit step from the wall towards the street.
+    let toward_street = if is_right { 1.0 } else { -1.0 };
+    let curb_m = if is_right { ROAD_Y_MIN_M } else { ROAD_Y_MAX_M };
+    let sidewalk_m = rng.random_range(4.0..6.0);
+    let wall_base_m = curb_m - toward_street * sidewalk_m;
+    primitives.push(Primitive::Block(Block {
+        bounds: Aabb::new(
+            DVec3::new(x_start_m - 10.0, wall_base_m - toward_street * 1.0, 0.0),
+            DVec3::new(x_end_m + 10.0, curb_m, CURB_HEIGHT_M),
+        ),
+        material: BlockMaterial::Paving {
+            seed: rng.next_u64(),
+        },
+    }));
+    let mut x = x_start_m;
+    while x < x_end_m - 4.0 {
+        if rng.random_bool(0.12) {
+            x += rng.random_range(6.0..12.0);
+            continue;
+        }
+        let width_m = rng.random_range(8.0..22.0_f64).min(x_end_m - x);
+        let wall_y_m = wall_base_m - toward_street * rng.random_range(0.0..0.6);
+        let depth_m = rng.random_range(10.0..16.0);
+        let height_m = rng.random_range(7.0..26.0);
+        let bounds = Aabb::new(
+            DVec3::new(x, wall_y_m, 0.0),
+            DVec3::new(x + width_m, wall_y_m - toward_street * depth_m, height_m),
+        );
+        let front = VerticalFace {
+            axis: HorizontalAxis::Y,
+            is_positive: is_right,
+        };
+        primitives.push(Primitive::Facade(building(rng, bounds, front)));
+        walls.push(Wall {
+            x_min_m: x,
+            x_max_m: x + width_m,
+            y_m: wall_y_m,
+        });
+        x += width_m + rng.random_range(0.0..0.3);
+    }
+    walls
+}
+
+/// The buildings that close the street at both ends (far, then near), so that even the
+/// near-horizontal lidar rings see something there.
+fn end_buildings(rng: &mut ChaCha8Rng, x_start_m: f64, x_end_m: f64) -> [Primitive; 2] {
     let far_end = Aabb::new(
         DVec3::new(x_end_m, -40.0, 0.0),
         DVec3::new(x_end_m + 15.0, 45.0, rng.random_range(20.0..30.0)),
@@ -279,7 +306,7 @@ pub fn street(seed: u64) -> Scene {
         axis: HorizontalAxis::X,
         is_positive: false,
     };
-    primitives.push(Primitive::Facade(building(&mut rng, far_end, far_front)));
+    let far = Primitive::Facade(building(rng, far_end, far_front));
     let near_end = Aabb::new(
         DVec3::new(x_start_m - 15.0, -40.0, 0.0),
         DVec3::new(x_start_m, 45.0, rng.random_range(12.0..25.0)),
@@ -288,79 +315,79 @@ pub fn street(seed: u64) -> Scene {
         axis: HorizontalAxis::X,
         is_positive: true,
     };
-    primitives.push(Primitive::Facade(building(&mut rng, near_end, near_front)));
+    let near = Primitive::Facade(building(rng, near_end, near_front));
+    [far, near]
+}
 
-    // Poles on the sidewalks, in front of walls. The first one on the right stands a little
-    // ahead of the ego vehicle (8–25 m, or 5–45 m where a side street leaves no wall there), so
-    // the camera sees a pole in front of a wall.
-    for (side, walls) in walls.iter().enumerate() {
-        let toward_street = if side == 0 { 1.0 } else { -1.0 };
-        let curb_m = if side == 0 {
-            ROAD_Y_MIN_M
-        } else {
-            ROAD_Y_MAX_M
-        };
-        let num_poles = rng.random_range(3..=5);
-        let mut pole_xs: Vec<f64> = Vec::new();
-        for attempt in 0..200 {
-            if pole_xs.len() >= num_poles {
-                break;
-            }
-            let x_range = match (side == 0 && pole_xs.is_empty(), attempt) {
-                (true, 0..100) => 8.0..25.0,
-                (true, _) => 5.0..45.0,
-                (false, _) => -40.0..80.0,
-            };
-            let x = rng.random_range(x_range);
-            let Some(wall) = walls
-                .iter()
-                .find(|w| x > w.x_min_m + 1.5 && x < w.x_max_m - 1.5)
-            else {
-                continue;
-            };
-            if pole_xs.iter().any(|other| (other - x).abs() < 6.0) {
-                continue;
-            }
-            let room_m = (curb_m - wall.y_m).abs() - 0.5;
-            let (near_m, far_m) = POLE_WALL_DISTANCE_M;
-            if room_m <= near_m {
-                continue;
-            }
-            let distance_m = rng.random_range(near_m..far_m.min(room_m));
-            let centre_m = DVec2::new(x, wall.y_m + toward_street * distance_m);
-            let radius_m = rng.random_range(0.06..0.14);
-            let is_lamp = rng.random_bool(0.6) || attempt == 0;
-            let height_m = if is_lamp {
-                rng.random_range(5.5..8.0)
-            } else {
-                rng.random_range(2.8..3.4)
-            };
-            let grey = rng.random_range(0.15_f32..0.4);
-            let colour = Vec3::new(grey, grey, 1.05 * grey);
-            primitives.push(Primitive::Pole(Pole {
-                centre_m,
-                radius_m,
-                height_m,
-                colour,
-            }));
-            if !is_lamp {
-                // A sign plate at the top, facing the traffic that comes along +x.
-                let x_face = x - radius_m - 0.03;
-                primitives.push(Primitive::Block(Block {
-                    bounds: Aabb::new(
-                        DVec3::new(x_face, centre_m.y - 0.3, height_m - 0.6),
-                        DVec3::new(x_face + 0.02, centre_m.y + 0.3, height_m),
-                    ),
-                    material: BlockMaterial::Sign {
-                        colour: pick(&mut rng, &SIGN_COLOURS),
-                    },
-                }));
-            }
-            pole_xs.push(x);
+/// Lamp posts and sign posts on one side's sidewalk, in front of its `walls`. The first one on
+/// the right stands a little ahead of the ego vehicle (8–25 m, or 5–45 m where a side street
+/// leaves no wall there), so the camera sees a pole in front of a wall.
+fn poles(rng: &mut ChaCha8Rng, is_right: bool, walls: &[Wall], primitives: &mut Vec<Primitive>) {
+    let toward_street = if is_right { 1.0 } else { -1.0 };
+    let curb_m = if is_right { ROAD_Y_MIN_M } else { ROAD_Y_MAX_M };
+    let num_poles = rng.random_range(3..=5);
+    let mut pole_xs: Vec<f64> = Vec::new();
+    for attempt in 0..200 {
+        if pole_xs.len() >= num_poles {
+            break;
         }
+        let x_range = match (is_right && pole_xs.is_empty(), attempt) {
+            (true, 0..100) => 8.0..25.0,
+            (true, _) => 5.0..45.0,
+            (false, _) => -40.0..80.0,
+        };
+        let x = rng.random_range(x_range);
+        let Some(wall) = walls
+            .iter()
+            .find(|w| x > w.x_min_m + 1.5 && x < w.x_max_m - 1.5)
+        else {
+            continue;
+        };
+        if pole_xs.iter().any(|other| (other - x).abs() < 6.0) {
+            continue;
+        }
+        let room_m = (curb_m - wall.y_m).abs() - 0.5;
+        let (near_m, far_m) = POLE_WALL_DISTANCE_M;
+        if room_m <= near_m {
+            continue;
+        }
+        let distance_m = rng.random_range(near_m..far_m.min(room_m));
+        let centre_m = DVec2::new(x, wall.y_m + toward_street * distance_m);
+        let radius_m = rng.random_range(0.06..0.14);
+        let is_lamp = rng.random_bool(0.6) || attempt == 0;
+        let height_m = if is_lamp {
+            rng.random_range(5.5..8.0)
+        } else {
+            rng.random_range(2.8..3.4)
+        };
+        let grey = rng.random_range(0.15_f32..0.4);
+        let colour = Vec3::new(grey, grey, 1.05 * grey);
+        primitives.push(Primitive::Pole(Pole {
+            centre_m,
+            radius_m,
+            height_m,
+            colour,
+        }));
+        if !is_lamp {
+            // A sign plate at the top, facing the traffic that comes along +x.
+            let x_face = x - radius_m - 0.03;
+            primitives.push(Primitive::Block(Block {
+                bounds: Aabb::new(
+                    DVec3::new(x_face, centre_m.y - 0.3, height_m - 0.6),
+                    DVec3::new(x_face + 0.02, centre_m.y + 0.3, height_m),
+                ),
+                material: BlockMaterial::Sign {
+                    colour: pick(rng, &SIGN_COLOURS),
+                },
+            }));
+        }
+        pole_xs.push(x);
     }
+}
 
-    // Cars: parked on either side, oncoming, or ahead in the ego lane.
+/// 3–6 cars: parked on either side, oncoming, or ahead in the ego lane (never beside the ego
+/// vehicle, never overlapping, at most one ahead in its lane).
+fn cars(rng: &mut ChaCha8Rng, primitives: &mut Vec<Primitive>) {
     let num_cars = rng.random_range(3..=6);
     let mut cars: Vec<(f64, f64, f64)> = Vec::new(); // (x, y, length)
     for _ in 0..200 {
@@ -388,18 +415,20 @@ pub fn street(seed: u64) -> Scene {
             continue;
         }
         cars.push((x, y, length_m));
-        primitives.extend(car(&mut rng, DVec2::new(x, y), length_m));
+        primitives.extend(car(rng, DVec2::new(x, y), length_m));
     }
+}
 
+/// The sun, 30–55° high from any azimuth.
+fn sunlight(rng: &mut ChaCha8Rng) -> Lighting {
     let sun_azimuth = rng.random_range(0.0..core::f64::consts::TAU);
     let sun_elevation = rng.random_range(30.0_f64..55.0).to_radians();
-    let lighting = Lighting {
+    Lighting {
         sun_direction: DVec3::new(
             sun_elevation.cos() * sun_azimuth.cos(),
             sun_elevation.cos() * sun_azimuth.sin(),
             sun_elevation.sin(),
         ),
         ..Lighting::default()
-    };
-    Scene::new(ground, primitives, lighting)
+    }
 }
