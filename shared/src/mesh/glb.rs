@@ -169,79 +169,9 @@ fn u32_at(bytes: &[u8], offset: usize) -> Option<u32> {
 /// # Errors
 /// [`GlbError`] saying what is wrong.
 pub fn read_glb(bytes: &[u8]) -> Result<SurfaceMesh, GlbError> {
-    if bytes.len() < 20 {
-        return Err(GlbError::TooShort { len: bytes.len() });
-    }
-    let magic = u32_at(bytes, 0).unwrap_or(0);
-    if magic != MAGIC {
-        return Err(GlbError::BadMagic { found: magic });
-    }
-    let version = u32_at(bytes, 4).unwrap_or(0);
-    if version != VERSION {
-        return Err(GlbError::UnsupportedVersion { version });
-    }
-    let header_len = u32_at(bytes, 8).unwrap_or(0) as usize;
-    if header_len != bytes.len() {
-        return Err(GlbError::LengthMismatch {
-            header: header_len,
-            actual: bytes.len(),
-        });
-    }
-    let bad_chunk = |what: String| GlbError::BadChunk { what };
-
-    // Chunks: JSON first, then optionally BIN; unknown chunk types after them are skipped.
-    let mut offset = 12;
-    let mut json_chunk: Option<&[u8]> = None;
-    let mut bin_chunk: Option<&[u8]> = None;
-    let mut index = 0;
-    while offset < bytes.len() {
-        let (Some(len), Some(kind)) = (u32_at(bytes, offset), u32_at(bytes, offset + 4)) else {
-            return Err(bad_chunk(format!(
-                "chunk {index} header at byte {offset} is cut off"
-            )));
-        };
-        let len = len as usize;
-        if !len.is_multiple_of(4) {
-            return Err(bad_chunk(format!(
-                "chunk {index} length {len} is not a multiple of 4"
-            )));
-        }
-        let data = bytes.get(offset + 8..offset + 8 + len).ok_or_else(|| {
-            bad_chunk(format!(
-                "chunk {index} ({len} bytes) runs past the end of the file"
-            ))
-        })?;
-        match (index, kind) {
-            (0, CHUNK_JSON) => json_chunk = Some(data),
-            (0, _) => {
-                return Err(bad_chunk(format!(
-                    "the first chunk has type {kind:#010x}, expected JSON"
-                )));
-            }
-            (1, CHUNK_BIN) => bin_chunk = Some(data),
-            (_, CHUNK_JSON | CHUNK_BIN) => {
-                return Err(bad_chunk(format!(
-                    "chunk {index} repeats a JSON or BIN chunk"
-                )));
-            }
-            _ => {}
-        }
-        offset += 8 + len;
-        index += 1;
-    }
-    let json_bytes = json_chunk.ok_or_else(|| bad_chunk("the JSON chunk is missing".to_owned()))?;
-    let text = std::str::from_utf8(json_bytes).map_err(|e| GlbError::Json {
-        offset: e.valid_up_to(),
-        message: "the JSON chunk is not UTF-8",
-    })?;
-    let root: Json = serde_json::from_str(text).map_err(|e| GlbError::Json {
-        offset: e.column(),
-        message: "the JSON chunk is not valid JSON",
-    })?;
-
-    let unsupported = |what: &str| GlbError::Unsupported {
-        what: what.to_owned(),
-    };
+    check_header(bytes)?;
+    let chunks = split_chunks(bytes)?;
+    let root = parse_json(chunks.json)?;
     if root
         .get("asset")
         .and_then(|a| a.get("version"))
@@ -250,106 +180,17 @@ pub fn read_glb(bytes: &[u8]) -> Result<SurfaceMesh, GlbError> {
     {
         return Err(unsupported("asset.version must be \"2.0\""));
     }
-    let meshes = match root.get("meshes") {
-        None => return Ok(SurfaceMesh::default()),
-        Some(m) => m
-            .as_array()
-            .map(Vec::as_slice)
-            .ok_or_else(|| unsupported("meshes must be an array"))?,
+    let Some(mesh) = mesh_accessors(&root)? else {
+        return Ok(SurfaceMesh::default());
     };
-    let [mesh] = meshes else {
-        return Err(unsupported(&format!(
-            "expected exactly one mesh, found {}",
-            meshes.len()
-        )));
-    };
-    let primitives = mesh
-        .get("primitives")
-        .and_then(Json::as_array)
-        .map(Vec::as_slice)
-        .unwrap_or(&[]);
-    let [primitive] = primitives else {
-        return Err(unsupported(&format!(
-            "expected exactly one primitive, found {}",
-            primitives.len()
-        )));
-    };
-    if let Some(mode) = primitive.get("mode")
-        && mode.as_u64() != Some(TRIANGLES)
-    {
-        return Err(unsupported("the primitive mode must be 4 (triangles)"));
-    }
-    let attributes = primitive
-        .get("attributes")
-        .ok_or_else(|| unsupported("the primitive has no attributes"))?;
-    let accessor_index = |value: Option<&Json>, what: &str| {
-        value
-            .and_then(Json::as_u64)
-            .map(|v| v as usize)
-            .ok_or_else(|| unsupported(what))
-    };
-    let position_accessor = accessor_index(attributes.get("POSITION"), "POSITION is missing")?;
-    let index_accessor = accessor_index(primitive.get("indices"), "the primitive has no indices")?;
-    let intensity_accessor = match attributes.get(INTENSITY_ATTRIBUTE) {
-        None => None,
-        some => Some(accessor_index(
-            some,
-            "_INTENSITY must be an accessor index",
-        )?),
-    };
+    let bin = buffer_data(&root, chunks.bin)?;
+    let views = json_array(&root, "bufferViews");
+    let accessors = json_array(&root, "accessors");
 
-    let buffers = root
-        .get("buffers")
-        .and_then(Json::as_array)
-        .map(Vec::as_slice)
-        .unwrap_or(&[]);
-    let [buffer] = buffers else {
-        return Err(unsupported(&format!(
-            "expected exactly one buffer, found {}",
-            buffers.len()
-        )));
-    };
-    if buffer.get("uri").is_some() {
-        return Err(unsupported(
-            "the buffer must be the GLB BIN chunk, not an external uri",
-        ));
-    }
-    let bin = bin_chunk.ok_or_else(|| bad_chunk("the BIN chunk is missing".to_owned()))?;
-    let buffer_len = buffer
-        .get("byteLength")
-        .and_then(Json::as_u64)
-        .ok_or_else(|| unsupported("buffer byteLength"))?;
-    if buffer_len as usize > bin.len() || bin.len() - buffer_len as usize >= 4 {
-        return Err(GlbError::OutOfBounds {
-            what: format!(
-                "buffer byteLength {buffer_len} does not match the {}-byte BIN chunk",
-                bin.len()
-            ),
-        });
-    }
-    let bin = &bin[..buffer_len as usize];
-    let views = root
-        .get("bufferViews")
-        .and_then(Json::as_array)
-        .map(Vec::as_slice)
-        .unwrap_or(&[]);
-    let accessors = root
-        .get("accessors")
-        .and_then(Json::as_array)
-        .map(Vec::as_slice)
-        .unwrap_or(&[]);
-
-    let positions = read_accessor(bin, views, accessors, position_accessor, FLOAT, "VEC3")?;
-    let indices = read_accessor(
-        bin,
-        views,
-        accessors,
-        index_accessor,
-        UNSIGNED_INT,
-        "SCALAR",
-    )?;
+    let positions = read_accessor(bin, views, accessors, mesh.position, FLOAT, "VEC3")?;
+    let indices = read_accessor(bin, views, accessors, mesh.index, UNSIGNED_INT, "SCALAR")?;
     let num_vertices = positions.len() / 3;
-    let vertex_intensities = match intensity_accessor {
+    let vertex_intensities = match mesh.intensity {
         Some(a) => {
             let raw = read_accessor(bin, views, accessors, a, FLOAT, "SCALAR")?;
             if raw.len() != num_vertices {
@@ -375,6 +216,205 @@ pub fn read_glb(bytes: &[u8]) -> Result<SurfaceMesh, GlbError> {
     };
     surface.validate()?;
     Ok(surface)
+}
+
+/// A [`GlbError::Unsupported`] saying `what`.
+fn unsupported(what: &str) -> GlbError {
+    GlbError::Unsupported {
+        what: what.to_owned(),
+    }
+}
+
+/// A [`GlbError::BadChunk`] saying `what`.
+fn bad_chunk(what: String) -> GlbError {
+    GlbError::BadChunk { what }
+}
+
+/// The 12-byte header: magic, version 2, and a length equal to the bytes given.
+fn check_header(bytes: &[u8]) -> Result<(), GlbError> {
+    if bytes.len() < 20 {
+        return Err(GlbError::TooShort { len: bytes.len() });
+    }
+    let magic = u32_at(bytes, 0).unwrap_or(0);
+    if magic != MAGIC {
+        return Err(GlbError::BadMagic { found: magic });
+    }
+    let version = u32_at(bytes, 4).unwrap_or(0);
+    if version != VERSION {
+        return Err(GlbError::UnsupportedVersion { version });
+    }
+    let header_len = u32_at(bytes, 8).unwrap_or(0) as usize;
+    if header_len != bytes.len() {
+        return Err(GlbError::LengthMismatch {
+            header: header_len,
+            actual: bytes.len(),
+        });
+    }
+    Ok(())
+}
+
+/// The data of a GLB file's JSON and BIN chunks.
+struct Chunks<'a> {
+    json: Option<&'a [u8]>,
+    bin: Option<&'a [u8]>,
+}
+
+/// The chunks after the header: JSON first, then optionally BIN; unknown chunk types after them
+/// are skipped.
+fn split_chunks(bytes: &[u8]) -> Result<Chunks<'_>, GlbError> {
+    let mut offset = 12;
+    let mut chunks = Chunks {
+        json: None,
+        bin: None,
+    };
+    let mut index = 0;
+    while offset < bytes.len() {
+        let (Some(len), Some(kind)) = (u32_at(bytes, offset), u32_at(bytes, offset + 4)) else {
+            return Err(bad_chunk(format!(
+                "chunk {index} header at byte {offset} is cut off"
+            )));
+        };
+        let len = len as usize;
+        if !len.is_multiple_of(4) {
+            return Err(bad_chunk(format!(
+                "chunk {index} length {len} is not a multiple of 4"
+            )));
+        }
+        let data = bytes.get(offset + 8..offset + 8 + len).ok_or_else(|| {
+            bad_chunk(format!(
+                "chunk {index} ({len} bytes) runs past the end of the file"
+            ))
+        })?;
+        match (index, kind) {
+            (0, CHUNK_JSON) => chunks.json = Some(data),
+            (0, _) => {
+                return Err(bad_chunk(format!(
+                    "the first chunk has type {kind:#010x}, expected JSON"
+                )));
+            }
+            (1, CHUNK_BIN) => chunks.bin = Some(data),
+            (_, CHUNK_JSON | CHUNK_BIN) => {
+                return Err(bad_chunk(format!(
+                    "chunk {index} repeats a JSON or BIN chunk"
+                )));
+            }
+            _ => {}
+        }
+        offset += 8 + len;
+        index += 1;
+    }
+    Ok(chunks)
+}
+
+/// The JSON chunk, parsed.
+fn parse_json(json_chunk: Option<&[u8]>) -> Result<Json, GlbError> {
+    let json_bytes = json_chunk.ok_or_else(|| bad_chunk("the JSON chunk is missing".to_owned()))?;
+    let text = std::str::from_utf8(json_bytes).map_err(|e| GlbError::Json {
+        offset: e.valid_up_to(),
+        message: "the JSON chunk is not UTF-8",
+    })?;
+    serde_json::from_str(text).map_err(|e| GlbError::Json {
+        offset: e.column(),
+        message: "the JSON chunk is not valid JSON",
+    })
+}
+
+/// The accessors of the one mesh's one triangle primitive.
+struct MeshAccessors {
+    position: usize,
+    index: usize,
+    intensity: Option<usize>,
+}
+
+/// The accessors of the file's one mesh, or `None` when it has no mesh (an empty surface).
+fn mesh_accessors(root: &Json) -> Result<Option<MeshAccessors>, GlbError> {
+    let meshes = match root.get("meshes") {
+        None => return Ok(None),
+        Some(m) => m
+            .as_array()
+            .map(Vec::as_slice)
+            .ok_or_else(|| unsupported("meshes must be an array"))?,
+    };
+    let [mesh] = meshes else {
+        return Err(unsupported(&format!(
+            "expected exactly one mesh, found {}",
+            meshes.len()
+        )));
+    };
+    let primitives = json_array(mesh, "primitives");
+    let [primitive] = primitives else {
+        return Err(unsupported(&format!(
+            "expected exactly one primitive, found {}",
+            primitives.len()
+        )));
+    };
+    if let Some(mode) = primitive.get("mode")
+        && mode.as_u64() != Some(TRIANGLES)
+    {
+        return Err(unsupported("the primitive mode must be 4 (triangles)"));
+    }
+    let attributes = primitive
+        .get("attributes")
+        .ok_or_else(|| unsupported("the primitive has no attributes"))?;
+    let accessor_index = |value: Option<&Json>, what: &str| {
+        value
+            .and_then(Json::as_u64)
+            .map(|v| v as usize)
+            .ok_or_else(|| unsupported(what))
+    };
+    let position = accessor_index(attributes.get("POSITION"), "POSITION is missing")?;
+    let index = accessor_index(primitive.get("indices"), "the primitive has no indices")?;
+    let intensity = match attributes.get(INTENSITY_ATTRIBUTE) {
+        None => None,
+        some => Some(accessor_index(
+            some,
+            "_INTENSITY must be an accessor index",
+        )?),
+    };
+    Ok(Some(MeshAccessors {
+        position,
+        index,
+        intensity,
+    }))
+}
+
+/// The one buffer's bytes: the BIN chunk, less its padding.
+fn buffer_data<'a>(root: &Json, bin_chunk: Option<&'a [u8]>) -> Result<&'a [u8], GlbError> {
+    let buffers = json_array(root, "buffers");
+    let [buffer] = buffers else {
+        return Err(unsupported(&format!(
+            "expected exactly one buffer, found {}",
+            buffers.len()
+        )));
+    };
+    if buffer.get("uri").is_some() {
+        return Err(unsupported(
+            "the buffer must be the GLB BIN chunk, not an external uri",
+        ));
+    }
+    let bin = bin_chunk.ok_or_else(|| bad_chunk("the BIN chunk is missing".to_owned()))?;
+    let buffer_len = buffer
+        .get("byteLength")
+        .and_then(Json::as_u64)
+        .ok_or_else(|| unsupported("buffer byteLength"))?;
+    if buffer_len as usize > bin.len() || bin.len() - buffer_len as usize >= 4 {
+        return Err(GlbError::OutOfBounds {
+            what: format!(
+                "buffer byteLength {buffer_len} does not match the {}-byte BIN chunk",
+                bin.len()
+            ),
+        });
+    }
+    Ok(&bin[..buffer_len as usize])
+}
+
+/// The array `key` of a JSON object (empty when missing or not an array).
+fn json_array<'a>(object: &'a Json, key: &str) -> &'a [Json] {
+    object
+        .get(key)
+        .and_then(Json::as_array)
+        .map(Vec::as_slice)
+        .unwrap_or(&[])
 }
 
 /// The raw 32-bit little-endian words of an accessor (`components × count`), after checking its
