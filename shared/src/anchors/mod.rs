@@ -44,9 +44,9 @@
 
 mod constrained;
 mod geometry;
+mod least_squares;
 mod p3p;
 mod pnp;
-mod refine;
 #[cfg(test)]
 mod tests;
 
@@ -74,7 +74,7 @@ pub struct AnchorParams {
     /// per m²) is below `w²`, i.e. where the anchors leave the pose free (three collinear anchors
     /// leave the roll about their line): there the pose moves to the nearest point of the free set.
     /// Determined directions are solved from the anchors alone, so an exact solution is not biased
-    /// at all (see `refine.rs` for why this limit form rather than a finite weight in the cost).
+    /// at all (see `least_squares.rs` for why this limit form rather than a finite weight in the cost).
     /// Well-placed anchors give eigenvalues of 10–10⁶ px²/m²; 1e-4 (a threshold of 1e-8) counts
     /// only (numerically) exact degeneracy as free.
     pub prior_weight_px_per_m: f64,
@@ -269,7 +269,7 @@ pub enum AnchorError {
         /// Index into the anchors given.
         anchor_index: usize,
     },
-    /// The least-squares refinement did not converge.
+    /// The least-squares solve (Levenberg–Marquardt) did not converge.
     #[error("least squares did not converge in {iterations} iterations (RMS cost {rms_px:.3} px)")]
     NotConverged {
         /// The iteration limit reached.
@@ -548,7 +548,7 @@ fn residuals_of_raw_anchors(
             .ok()
             .map(|prepared| {
                 let point_in_camera = camera_from_lidar.transform_point(prepared.point_in_lidar);
-                refine::anchor_residual_px(camera, &prepared, point_in_camera).0
+                least_squares::anchor_residual_px(camera, &prepared, point_in_camera).0
             })
             .filter(|r| r.is_finite())
             .unwrap_or(worst_px);

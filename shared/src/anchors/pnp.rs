@@ -5,8 +5,8 @@ use glam::{DMat3, DVec3};
 
 use super::constrained::solve_two_anchors;
 use super::geometry::angle_between;
+use super::least_squares::{Loss, Prior, Problem, anchor_residual_px};
 use super::p3p::{MAX_P3P_SOLUTIONS, solve_p3p};
-use super::refine::{Loss, Prior, Problem, anchor_residual_px};
 use super::{AnchorError, AnchorParams, PreparedAnchor};
 use crate::camera::CameraModel;
 use crate::pose::RigidTransform;
