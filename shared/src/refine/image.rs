@@ -412,29 +412,91 @@ fn edge_maps(
     params: &EdgeParams,
 ) -> (Vec<EdgeRecord>, [NearestEdgeMap; NUM_CHANNELS], Vec<f32>) {
     let (w, h) = (image.width, image.height);
-    let mut gx = vec![0.0f32; w * h];
-    let mut gy = vec![0.0f32; w * h];
-    let mut magnitude = vec![0.0f32; w * h];
-    if w >= 3 && h >= 3 {
-        for y in 1..h - 1 {
-            for x in 1..w - 1 {
-                let a = |dx: isize, dy: isize| {
-                    image.data[(y as isize + dy) as usize * w + (x as isize + dx) as usize]
-                };
-                let sx =
-                    (a(1, -1) + 2.0 * a(1, 0) + a(1, 1) - a(-1, -1) - 2.0 * a(-1, 0) - a(-1, 1))
+    let gradients = Gradients::of(image);
+    let (is_maximum, mut maxima) = gradient_maxima(&gradients, params);
+    let (is_edge, strong_threshold) = hysteresis(&gradients, &is_maximum, &mut maxima, params);
+    let (edges, record_of_pixel) = edge_records(&gradients, &is_edge, strong_threshold);
+    let nearest = std::array::from_fn(|channel| {
+        let seeds: Vec<u32> = record_of_pixel
+            .iter()
+            .map(|&k| {
+                let is_in_channel =
+                    k != u32::MAX && edges[k as usize].channels & (1 << channel) != 0;
+                if is_in_channel { k } else { u32::MAX }
+            })
+            .collect();
+        NearestEdgeMap::from_seeds(&seeds, w, h)
+    });
+    (
+        edges,
+        nearest,
+        edge_density(&is_edge, w, h, params.clutter_radius_px),
+    )
+}
+
+/// Sobel gradients of an image (zero on its border).
+struct Gradients {
+    width: usize,
+    height: usize,
+    gx: Vec<f32>,
+    gy: Vec<f32>,
+    magnitude: Vec<f32>,
+}
+
+impl Gradients {
+    /// The gradients of `image`.
+    fn of(image: &Grey) -> Self {
+        let (w, h) = (image.width, image.height);
+        let mut gx = vec![0.0f32; w * h];
+        let mut gy = vec![0.0f32; w * h];
+        let mut magnitude = vec![0.0f32; w * h];
+        if w >= 3 && h >= 3 {
+            for y in 1..h - 1 {
+                for x in 1..w - 1 {
+                    let a = |dx: isize, dy: isize| {
+                        image.data[(y as isize + dy) as usize * w + (x as isize + dx) as usize]
+                    };
+                    let sx = (a(1, -1) + 2.0 * a(1, 0) + a(1, 1)
+                        - a(-1, -1)
+                        - 2.0 * a(-1, 0)
+                        - a(-1, 1))
                         / 8.0;
-                let sy =
-                    (a(-1, 1) + 2.0 * a(0, 1) + a(1, 1) - a(-1, -1) - 2.0 * a(0, -1) - a(1, -1))
+                    let sy = (a(-1, 1) + 2.0 * a(0, 1) + a(1, 1)
+                        - a(-1, -1)
+                        - 2.0 * a(0, -1)
+                        - a(1, -1))
                         / 8.0;
-                let i = y * w + x;
-                gx[i] = sx;
-                gy[i] = sy;
-                magnitude[i] = (sx * sx + sy * sy).sqrt();
+                    let i = y * w + x;
+                    gx[i] = sx;
+                    gy[i] = sy;
+                    magnitude[i] = (sx * sx + sy * sy).sqrt();
+                }
             }
         }
+        Self {
+            width: w,
+            height: h,
+            gx,
+            gy,
+            magnitude,
+        }
     }
-    // Non-maximum suppression along the gradient (quantised to 4 directions).
+
+    /// The pixels before and after `(x, y)` along its gradient (quantised to 4 directions).
+    fn across(&self, x: usize, y: usize) -> (usize, usize) {
+        let i = y * self.width + x;
+        let (dx, dy) = nms_direction(self.gx[i], self.gy[i]);
+        let forward = ((y as isize + dy) as usize) * self.width + (x as isize + dx) as usize;
+        let backward = ((y as isize - dy) as usize) * self.width + (x as isize - dx) as usize;
+        (backward, forward)
+    }
+}
+
+/// Non-maximum suppression along the gradient: which pixels are maxima across their edge (at
+/// least [`EdgeParams::min_gradient`] strong), and their magnitudes in pixel order.
+fn gradient_maxima(gradients: &Gradients, params: &EdgeParams) -> (Vec<bool>, Vec<f32>) {
+    let (w, h) = (gradients.width, gradients.height);
+    let magnitude = &gradients.magnitude;
     let mut is_maximum = vec![false; w * h];
     let mut maxima = Vec::new();
     if w >= 3 && h >= 3 {
@@ -445,9 +507,7 @@ fn edge_maps(
                 if m < params.min_gradient {
                     continue;
                 }
-                let (dx, dy) = nms_direction(gx[i], gy[i]);
-                let j_fwd = ((y as isize + dy) as usize) * w + (x as isize + dx) as usize;
-                let j_back = ((y as isize - dy) as usize) * w + (x as isize - dx) as usize;
+                let (j_back, j_fwd) = gradients.across(x, y);
                 // Ties (a step exactly between two pixels) keep both; the sub-pixel fit puts
                 // both at the step.
                 if m >= magnitude[j_fwd] && m >= magnitude[j_back] && m > 0.0 {
@@ -457,47 +517,70 @@ fn edge_maps(
             }
         }
     }
+    (is_maximum, maxima)
+}
+
+/// Hysteresis: the edge pixels grown from strong maxima through 8-connected weak maxima, and
+/// the strong threshold (a quantile of the `maxima`, which it reorders).
+fn hysteresis(
+    gradients: &Gradients,
+    is_maximum: &[bool],
+    maxima: &mut [f32],
+    params: &EdgeParams,
+) -> (Vec<bool>, f32) {
+    let (w, h) = (gradients.width, gradients.height);
+    let magnitude = &gradients.magnitude;
     let mut is_edge = vec![false; w * h];
-    let mut strong_threshold = params.min_gradient;
-    if !maxima.is_empty() {
-        let q = params.strong_quantile.clamp(0.0, 1.0);
-        let k = ((maxima.len() - 1) as f32 * q) as usize;
-        let (_, &mut strong, _) = maxima.select_nth_unstable_by(k, f32::total_cmp);
-        let strong = strong.max(params.min_gradient);
-        strong_threshold = strong;
-        let weak = (strong * params.weak_fraction).max(params.min_gradient);
-        // Hysteresis: grow from strong maxima through 8-connected weak maxima.
-        let mut stack = Vec::new();
-        for i in 0..w * h {
-            if is_maximum[i] && magnitude[i] >= strong && !is_edge[i] {
-                is_edge[i] = true;
-                stack.push(i);
-                while let Some(j) = stack.pop() {
-                    let (x, y) = (j % w, j / w);
-                    for ny in y.saturating_sub(1)..=(y + 1).min(h - 1) {
-                        for nx in x.saturating_sub(1)..=(x + 1).min(w - 1) {
-                            let n = ny * w + nx;
-                            if is_maximum[n] && !is_edge[n] && magnitude[n] >= weak {
-                                is_edge[n] = true;
-                                stack.push(n);
-                            }
+    if maxima.is_empty() {
+        return (is_edge, params.min_gradient);
+    }
+    let q = params.strong_quantile.clamp(0.0, 1.0);
+    let k = ((maxima.len() - 1) as f32 * q) as usize;
+    let (_, &mut strong, _) = maxima.select_nth_unstable_by(k, f32::total_cmp);
+    let strong = strong.max(params.min_gradient);
+    let weak = (strong * params.weak_fraction).max(params.min_gradient);
+    let mut stack = Vec::new();
+    for i in 0..w * h {
+        if is_maximum[i] && magnitude[i] >= strong && !is_edge[i] {
+            is_edge[i] = true;
+            stack.push(i);
+            while let Some(j) = stack.pop() {
+                let (x, y) = (j % w, j / w);
+                for ny in y.saturating_sub(1)..=(y + 1).min(h - 1) {
+                    for nx in x.saturating_sub(1)..=(x + 1).min(w - 1) {
+                        let n = ny * w + nx;
+                        if is_maximum[n] && !is_edge[n] && magnitude[n] >= weak {
+                            is_edge[n] = true;
+                            stack.push(n);
                         }
                     }
                 }
             }
         }
     }
-    // Sub-pixel position: a parabola through the magnitudes across the edge.
-    let mut record_of_pixel = vec![u32::MAX; w * h];
+    (is_edge, strong)
+}
+
+/// The edge pixels as records, localised to a fraction of a pixel by a parabola through the
+/// magnitudes across the edge, and each pixel's record index (`u32::MAX` where none).
+fn edge_records(
+    gradients: &Gradients,
+    is_edge: &[bool],
+    strong_threshold: f32,
+) -> (Vec<EdgeRecord>, Vec<u32>) {
+    let w = gradients.width;
+    let Gradients {
+        gx, gy, magnitude, ..
+    } = gradients;
+    let mut record_of_pixel = vec![u32::MAX; is_edge.len()];
     let mut edges = Vec::new();
-    for i in 0..w * h {
+    for i in 0..is_edge.len() {
         if !is_edge[i] {
             continue;
         }
         let (x, y) = (i % w, i / w);
         let (dx, dy) = nms_direction(gx[i], gy[i]);
-        let forward = ((y as isize + dy) as usize) * w + (x as isize + dx) as usize;
-        let backward = ((y as isize - dy) as usize) * w + (x as isize - dx) as usize;
+        let (backward, forward) = gradients.across(x, y);
         let (m_back, m0, m_fwd) = (magnitude[backward], magnitude[i], magnitude[forward]);
         let curvature = m_back - 2.0 * m0 + m_fwd;
         let offset = if curvature < 0.0 {
@@ -521,22 +604,7 @@ fn edge_maps(
             channels,
         });
     }
-    let nearest = std::array::from_fn(|channel| {
-        let seeds: Vec<u32> = record_of_pixel
-            .iter()
-            .map(|&k| {
-                let is_in_channel =
-                    k != u32::MAX && edges[k as usize].channels & (1 << channel) != 0;
-                if is_in_channel { k } else { u32::MAX }
-            })
-            .collect();
-        NearestEdgeMap::from_seeds(&seeds, w, h)
-    });
-    (
-        edges,
-        nearest,
-        edge_density(&is_edge, w, h, params.clutter_radius_px),
-    )
+    (edges, record_of_pixel)
 }
 
 /// The neighbour direction along a gradient, quantised to 4 directions (for non-maximum
