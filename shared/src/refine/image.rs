@@ -18,6 +18,14 @@ pub(crate) const NUM_CHANNELS: usize = 4;
 /// An image edge belongs to a channel when its gradient direction is this close to the channel's
 /// centre (radians, 50°: the four channels overlap a little).
 const CHANNEL_HALF_WIDTH_RAD: f32 = 50.0 * std::f32::consts::PI / 180.0;
+/// Images are never halved below this width, pixels (whatever [`EdgeParams::max_width_px`]
+/// says).
+const MIN_WORKING_WIDTH_PX: u32 = 16;
+/// The soft maps' blur is at least this, pixels: a narrower Gaussian is finer than the grid.
+const MIN_SOFT_SIGMA_PX: f64 = 0.5;
+/// Gradients are normalised by at least this, so that a zero gradient gives a zero normal, not
+/// NaN.
+const MIN_GRADIENT_LENGTH: f32 = 1e-12;
 
 /// How edges are found and how far the distance maps reach.
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -33,6 +41,12 @@ pub struct EdgeParams {
     pub strong_quantile: f32,
     /// The weak threshold is this fraction of the strong one.
     pub weak_fraction: f32,
+    /// An edge has full strength (1, in the soft maps) from this many times the strong
+    /// threshold; weaker ones in proportion.
+    pub full_strength_factor: f32,
+    /// No edge has less strength than this, however weak its gradient (it passed the
+    /// hysteresis, so it is an edge).
+    pub min_strength: f32,
     /// Distances are capped here (pixels of the working image).
     pub max_distance_px: f32,
     /// Half-size of the window in which the edge density ("clutter") is measured, pixels.
@@ -46,6 +60,8 @@ impl Default for EdgeParams {
             min_gradient: 0.02,
             strong_quantile: 0.5,
             weak_fraction: 0.4,
+            full_strength_factor: 2.0,
+            min_strength: 0.2,
             max_distance_px: 40.0,
             clutter_radius_px: 7,
         }
@@ -154,7 +170,8 @@ pub(crate) struct EdgeRecord {
     pub position: [f32; 2],
     /// Unit gradient direction (the edge's normal).
     pub normal: [f32; 2],
-    /// Gradient magnitude relative to twice the strong threshold, in `[0.2, 1]`.
+    /// Gradient magnitude relative to [`EdgeParams::full_strength_factor`] times the strong
+    /// threshold, in `[`[`EdgeParams::min_strength`]`, 1]`.
     pub strength: f32,
     /// Bit `c` set when the edge belongs to orientation channel `c`.
     pub channels: u8,
@@ -240,7 +257,7 @@ impl SoftEdgeMaps {
     /// The maps of `level` at scale `sigma_px`, `D` capped at `max_distance_px`.
     pub(crate) fn build(level: &EdgeLevel, sigma_px: f64, max_distance_px: f64) -> Self {
         let (w, h) = (level.width, level.height);
-        let sigma_px = sigma_px.max(0.5);
+        let sigma_px = sigma_px.max(MIN_SOFT_SIGMA_PX);
         let normalisation = ((std::f64::consts::TAU).sqrt() * sigma_px) as f32;
         let maps = std::array::from_fn(|channel| {
             let mut impulses = vec![0.0f32; w * h];
@@ -378,7 +395,7 @@ pub(crate) fn edge_level(image: &RgbImage, camera: &CameraModel, params: &EdgePa
     let mut grey = grey_from_rgb(image);
     let mut scale = 1.0;
     let mut level_camera = *camera;
-    while grey.width > params.max_width_px.max(16) as usize {
+    while grey.width > params.max_width_px.max(MIN_WORKING_WIDTH_PX) as usize {
         let next_width = (grey.width as f64 * 0.5).round() as usize;
         let next_height = ((grey.height as f64 * 0.5).round() as usize).max(1);
         grey = downsample(&grey, next_width, next_height);
@@ -415,7 +432,7 @@ fn edge_maps(
     let gradients = Gradients::of(image);
     let (is_maximum, mut maxima) = gradient_maxima(&gradients, params);
     let (is_edge, strong_threshold) = hysteresis(&gradients, &is_maximum, &mut maxima, params);
-    let (edges, record_of_pixel) = edge_records(&gradients, &is_edge, strong_threshold);
+    let (edges, record_of_pixel) = edge_records(&gradients, &is_edge, strong_threshold, params);
     let nearest = std::array::from_fn(|channel| {
         let seeds: Vec<u32> = record_of_pixel
             .iter()
@@ -567,6 +584,7 @@ fn edge_records(
     gradients: &Gradients,
     is_edge: &[bool],
     strong_threshold: f32,
+    params: &EdgeParams,
 ) -> (Vec<EdgeRecord>, Vec<u32>) {
     let w = gradients.width;
     let Gradients {
@@ -588,7 +606,9 @@ fn edge_records(
         } else {
             0.0
         };
-        let length = (gx[i] * gx[i] + gy[i] * gy[i]).sqrt().max(1e-12);
+        let length = (gx[i] * gx[i] + gy[i] * gy[i])
+            .sqrt()
+            .max(MIN_GRADIENT_LENGTH);
         let theta = gy[i].atan2(gx[i]);
         let channels = (0..NUM_CHANNELS)
             .filter(|&c| {
@@ -600,7 +620,8 @@ fn edge_records(
         edges.push(EdgeRecord {
             position: [x as f32 + offset * dx as f32, y as f32 + offset * dy as f32],
             normal: [gx[i] / length, gy[i] / length],
-            strength: (m0 / (2.0 * strong_threshold)).clamp(0.2, 1.0),
+            strength: (m0 / (params.full_strength_factor * strong_threshold))
+                .clamp(params.min_strength, 1.0),
             channels,
         });
     }
