@@ -118,9 +118,8 @@ pub struct LidarEdgeParams {
     pub intensity_support_points: usize,
     /// Reflectance steps must exceed this many noise standard deviations.
     pub intensity_noise_factor: f64,
-    /// Reflectance steps must also exceed this fraction of the reflectance's span (between
-    /// [`REFLECTANCE_PERCENTILES`]), so that a noise-free cloud does not make every tiny step
-    /// an edge.
+    /// Reflectance steps must also exceed this fraction of the reflectance's span (2nd to 98th
+    /// percentile), so that a noise-free cloud does not make every tiny step an edge.
     pub min_intensity_step_of_span: f64,
     /// On the flat sides of a reflectance step, the reflectance stays within this fraction of
     /// the step of its level.

@@ -8,7 +8,7 @@
 //! per channel); a distance inside the central part of the lidar's sampling gap costs nothing
 //! ([`RefineOptions::sampling_gap_dead_zone`]). Points the camera cannot see, because a nearer
 //! surface hides them from its viewpoint, do not vote ([`visibility`]). The objective
-//! ([`solver`]) is a negative log-likelihood: a robust (Geman–McClure) edge-distance term whose
+//! (`solver`) is a negative log-likelihood: a robust (Geman–McClure) edge-distance term whose
 //! weight accounts for the correlation of neighbouring edge points, the normalised information
 //! distance between lidar reflectance and image grey level ([`RefineOptions::nid_weight`]), the
 //! anchors' reprojection errors, and a prior that keeps the pose near the start. It is minimised

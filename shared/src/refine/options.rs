@@ -130,7 +130,7 @@ pub struct RefineOptions {
     pub nid_min_points_in_view: usize,
     /// Refuse with fewer lidar edge points in view.
     pub min_edges_in_view: usize,
-    /// Probability that the reported [`Uncertainty`] radii hold.
+    /// Probability that the reported [`Uncertainty`](crate::protocol::Uncertainty) radii hold.
     pub confidence: f64,
     /// Seed of any randomness (none at present; kept so that results stay reproducible).
     pub seed: u64,
