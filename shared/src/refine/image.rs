@@ -18,6 +18,14 @@ pub(crate) const NUM_CHANNELS: usize = 4;
 /// An image edge belongs to a channel when its gradient direction is this close to the channel's
 /// centre (radians, 50°: the four channels overlap a little).
 const CHANNEL_HALF_WIDTH_RAD: f32 = 50.0 * std::f32::consts::PI / 180.0;
+/// Images are never halved below this width, pixels (whatever [`EdgeParams::max_width_px`]
+/// says).
+const MIN_WORKING_WIDTH_PX: u32 = 16;
+/// The soft maps' blur is at least this, pixels: a narrower Gaussian is finer than the grid.
+const MIN_SOFT_SIGMA_PX: f64 = 0.5;
+/// Gradients are normalised by at least this, so that a zero gradient gives a zero normal, not
+/// NaN.
+const MIN_GRADIENT_LENGTH: f32 = 1e-12;
 
 /// How edges are found and how far the distance maps reach.
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -33,6 +41,12 @@ pub struct EdgeParams {
     pub strong_quantile: f32,
     /// The weak threshold is this fraction of the strong one.
     pub weak_fraction: f32,
+    /// An edge has full strength (1, in the soft maps) from this many times the strong
+    /// threshold; weaker ones in proportion.
+    pub full_strength_factor: f32,
+    /// No edge has less strength than this, however weak its gradient (it passed the
+    /// hysteresis, so it is an edge).
+    pub min_strength: f32,
     /// Distances are capped here (pixels of the working image).
     pub max_distance_px: f32,
     /// Half-size of the window in which the edge density ("clutter") is measured, pixels.
@@ -46,6 +60,8 @@ impl Default for EdgeParams {
             min_gradient: 0.02,
             strong_quantile: 0.5,
             weak_fraction: 0.4,
+            full_strength_factor: 2.0,
+            min_strength: 0.2,
             max_distance_px: 40.0,
             clutter_radius_px: 7,
         }
@@ -154,7 +170,8 @@ pub(crate) struct EdgeRecord {
     pub position: [f32; 2],
     /// Unit gradient direction (the edge's normal).
     pub normal: [f32; 2],
-    /// Gradient magnitude relative to twice the strong threshold, in `[0.2, 1]`.
+    /// Gradient magnitude relative to [`EdgeParams::full_strength_factor`] times the strong
+    /// threshold, in `[`[`EdgeParams::min_strength`]`, 1]`.
     pub strength: f32,
     /// Bit `c` set when the edge belongs to orientation channel `c`.
     pub channels: u8,
@@ -240,7 +257,7 @@ impl SoftEdgeMaps {
     /// The maps of `level` at scale `sigma_px`, `D` capped at `max_distance_px`.
     pub(crate) fn build(level: &EdgeLevel, sigma_px: f64, max_distance_px: f64) -> Self {
         let (w, h) = (level.width, level.height);
-        let sigma_px = sigma_px.max(0.5);
+        let sigma_px = sigma_px.max(MIN_SOFT_SIGMA_PX);
         let normalisation = ((std::f64::consts::TAU).sqrt() * sigma_px) as f32;
         let maps = std::array::from_fn(|channel| {
             let mut impulses = vec![0.0f32; w * h];
@@ -378,7 +395,7 @@ pub(crate) fn edge_level(image: &RgbImage, camera: &CameraModel, params: &EdgePa
     let mut grey = grey_from_rgb(image);
     let mut scale = 1.0;
     let mut level_camera = *camera;
-    while grey.width > params.max_width_px.max(16) as usize {
+    while grey.width > params.max_width_px.max(MIN_WORKING_WIDTH_PX) as usize {
         let next_width = (grey.width as f64 * 0.5).round() as usize;
         let next_height = ((grey.height as f64 * 0.5).round() as usize).max(1);
         grey = downsample(&grey, next_width, next_height);
@@ -412,115 +429,10 @@ fn edge_maps(
     params: &EdgeParams,
 ) -> (Vec<EdgeRecord>, [NearestEdgeMap; NUM_CHANNELS], Vec<f32>) {
     let (w, h) = (image.width, image.height);
-    let mut gx = vec![0.0f32; w * h];
-    let mut gy = vec![0.0f32; w * h];
-    let mut magnitude = vec![0.0f32; w * h];
-    if w >= 3 && h >= 3 {
-        for y in 1..h - 1 {
-            for x in 1..w - 1 {
-                let a = |dx: isize, dy: isize| {
-                    image.data[(y as isize + dy) as usize * w + (x as isize + dx) as usize]
-                };
-                let sx =
-                    (a(1, -1) + 2.0 * a(1, 0) + a(1, 1) - a(-1, -1) - 2.0 * a(-1, 0) - a(-1, 1))
-                        / 8.0;
-                let sy =
-                    (a(-1, 1) + 2.0 * a(0, 1) + a(1, 1) - a(-1, -1) - 2.0 * a(0, -1) - a(1, -1))
-                        / 8.0;
-                let i = y * w + x;
-                gx[i] = sx;
-                gy[i] = sy;
-                magnitude[i] = (sx * sx + sy * sy).sqrt();
-            }
-        }
-    }
-    // Non-maximum suppression along the gradient (quantised to 4 directions).
-    let mut is_maximum = vec![false; w * h];
-    let mut maxima = Vec::new();
-    if w >= 3 && h >= 3 {
-        for y in 1..h - 1 {
-            for x in 1..w - 1 {
-                let i = y * w + x;
-                let m = magnitude[i];
-                if m < params.min_gradient {
-                    continue;
-                }
-                let (dx, dy) = nms_direction(gx[i], gy[i]);
-                let j_fwd = ((y as isize + dy) as usize) * w + (x as isize + dx) as usize;
-                let j_back = ((y as isize - dy) as usize) * w + (x as isize - dx) as usize;
-                // Ties (a step exactly between two pixels) keep both; the sub-pixel fit puts
-                // both at the step.
-                if m >= magnitude[j_fwd] && m >= magnitude[j_back] && m > 0.0 {
-                    is_maximum[i] = true;
-                    maxima.push(m);
-                }
-            }
-        }
-    }
-    let mut is_edge = vec![false; w * h];
-    let mut strong_threshold = params.min_gradient;
-    if !maxima.is_empty() {
-        let q = params.strong_quantile.clamp(0.0, 1.0);
-        let k = ((maxima.len() - 1) as f32 * q) as usize;
-        let (_, &mut strong, _) = maxima.select_nth_unstable_by(k, f32::total_cmp);
-        let strong = strong.max(params.min_gradient);
-        strong_threshold = strong;
-        let weak = (strong * params.weak_fraction).max(params.min_gradient);
-        // Hysteresis: grow from strong maxima through 8-connected weak maxima.
-        let mut stack = Vec::new();
-        for i in 0..w * h {
-            if is_maximum[i] && magnitude[i] >= strong && !is_edge[i] {
-                is_edge[i] = true;
-                stack.push(i);
-                while let Some(j) = stack.pop() {
-                    let (x, y) = (j % w, j / w);
-                    for ny in y.saturating_sub(1)..=(y + 1).min(h - 1) {
-                        for nx in x.saturating_sub(1)..=(x + 1).min(w - 1) {
-                            let n = ny * w + nx;
-                            if is_maximum[n] && !is_edge[n] && magnitude[n] >= weak {
-                                is_edge[n] = true;
-                                stack.push(n);
-                            }
-                        }
-                    }
-                }
-            }
-        }
-    }
-    // Sub-pixel position: a parabola through the magnitudes across the edge.
-    let mut record_of_pixel = vec![u32::MAX; w * h];
-    let mut edges = Vec::new();
-    for i in 0..w * h {
-        if !is_edge[i] {
-            continue;
-        }
-        let (x, y) = (i % w, i / w);
-        let (dx, dy) = nms_direction(gx[i], gy[i]);
-        let forward = ((y as isize + dy) as usize) * w + (x as isize + dx) as usize;
-        let backward = ((y as isize - dy) as usize) * w + (x as isize - dx) as usize;
-        let (m_back, m0, m_fwd) = (magnitude[backward], magnitude[i], magnitude[forward]);
-        let curvature = m_back - 2.0 * m0 + m_fwd;
-        let offset = if curvature < 0.0 {
-            (0.5 * (m_back - m_fwd) / curvature).clamp(-0.5, 0.5)
-        } else {
-            0.0
-        };
-        let length = (gx[i] * gx[i] + gy[i] * gy[i]).sqrt().max(1e-12);
-        let theta = gy[i].atan2(gx[i]);
-        let channels = (0..NUM_CHANNELS)
-            .filter(|&c| {
-                let centre = c as f32 * std::f32::consts::PI / NUM_CHANNELS as f32;
-                angular_distance_mod_pi(theta, centre) < CHANNEL_HALF_WIDTH_RAD
-            })
-            .fold(0u8, |bits, c| bits | (1 << c));
-        record_of_pixel[i] = edges.len() as u32;
-        edges.push(EdgeRecord {
-            position: [x as f32 + offset * dx as f32, y as f32 + offset * dy as f32],
-            normal: [gx[i] / length, gy[i] / length],
-            strength: (m0 / (2.0 * strong_threshold)).clamp(0.2, 1.0),
-            channels,
-        });
-    }
+    let gradients = Gradients::of(image);
+    let (is_maximum, mut maxima) = gradient_maxima(&gradients, params);
+    let (is_edge, strong_threshold) = hysteresis(&gradients, &is_maximum, &mut maxima, params);
+    let (edges, record_of_pixel) = edge_records(&gradients, &is_edge, strong_threshold, params);
     let nearest = std::array::from_fn(|channel| {
         let seeds: Vec<u32> = record_of_pixel
             .iter()
@@ -537,6 +449,183 @@ fn edge_maps(
         nearest,
         edge_density(&is_edge, w, h, params.clutter_radius_px),
     )
+}
+
+/// Sobel gradients of an image (zero on its border).
+struct Gradients {
+    width: usize,
+    height: usize,
+    gx: Vec<f32>,
+    gy: Vec<f32>,
+    magnitude: Vec<f32>,
+}
+
+impl Gradients {
+    /// The gradients of `image`.
+    fn of(image: &Grey) -> Self {
+        let (w, h) = (image.width, image.height);
+        let mut gx = vec![0.0f32; w * h];
+        let mut gy = vec![0.0f32; w * h];
+        let mut magnitude = vec![0.0f32; w * h];
+        if w >= 3 && h >= 3 {
+            for y in 1..h - 1 {
+                for x in 1..w - 1 {
+                    let a = |dx: isize, dy: isize| {
+                        image.data[(y as isize + dy) as usize * w + (x as isize + dx) as usize]
+                    };
+                    let sx = (a(1, -1) + 2.0 * a(1, 0) + a(1, 1)
+                        - a(-1, -1)
+                        - 2.0 * a(-1, 0)
+                        - a(-1, 1))
+                        / 8.0;
+                    let sy = (a(-1, 1) + 2.0 * a(0, 1) + a(1, 1)
+                        - a(-1, -1)
+                        - 2.0 * a(0, -1)
+                        - a(1, -1))
+                        / 8.0;
+                    let i = y * w + x;
+                    gx[i] = sx;
+                    gy[i] = sy;
+                    magnitude[i] = (sx * sx + sy * sy).sqrt();
+                }
+            }
+        }
+        Self {
+            width: w,
+            height: h,
+            gx,
+            gy,
+            magnitude,
+        }
+    }
+
+    /// The pixels before and after `(x, y)` along its gradient (quantised to 4 directions).
+    fn across(&self, x: usize, y: usize) -> (usize, usize) {
+        let i = y * self.width + x;
+        let (dx, dy) = nms_direction(self.gx[i], self.gy[i]);
+        let forward = ((y as isize + dy) as usize) * self.width + (x as isize + dx) as usize;
+        let backward = ((y as isize - dy) as usize) * self.width + (x as isize - dx) as usize;
+        (backward, forward)
+    }
+}
+
+/// Non-maximum suppression along the gradient: which pixels are maxima across their edge (at
+/// least [`EdgeParams::min_gradient`] strong), and their magnitudes in pixel order.
+fn gradient_maxima(gradients: &Gradients, params: &EdgeParams) -> (Vec<bool>, Vec<f32>) {
+    let (w, h) = (gradients.width, gradients.height);
+    let magnitude = &gradients.magnitude;
+    let mut is_maximum = vec![false; w * h];
+    let mut maxima = Vec::new();
+    if w >= 3 && h >= 3 {
+        for y in 1..h - 1 {
+            for x in 1..w - 1 {
+                let i = y * w + x;
+                let m = magnitude[i];
+                if m < params.min_gradient {
+                    continue;
+                }
+                let (j_back, j_fwd) = gradients.across(x, y);
+                // Ties (a step exactly between two pixels) keep both; the sub-pixel fit puts
+                // both at the step.
+                if m >= magnitude[j_fwd] && m >= magnitude[j_back] && m > 0.0 {
+                    is_maximum[i] = true;
+                    maxima.push(m);
+                }
+            }
+        }
+    }
+    (is_maximum, maxima)
+}
+
+/// Hysteresis: the edge pixels grown from strong maxima through 8-connected weak maxima, and
+/// the strong threshold (a quantile of the `maxima`, which it reorders).
+fn hysteresis(
+    gradients: &Gradients,
+    is_maximum: &[bool],
+    maxima: &mut [f32],
+    params: &EdgeParams,
+) -> (Vec<bool>, f32) {
+    let (w, h) = (gradients.width, gradients.height);
+    let magnitude = &gradients.magnitude;
+    let mut is_edge = vec![false; w * h];
+    if maxima.is_empty() {
+        return (is_edge, params.min_gradient);
+    }
+    let q = params.strong_quantile.clamp(0.0, 1.0);
+    let k = ((maxima.len() - 1) as f32 * q) as usize;
+    let (_, &mut strong, _) = maxima.select_nth_unstable_by(k, f32::total_cmp);
+    let strong = strong.max(params.min_gradient);
+    let weak = (strong * params.weak_fraction).max(params.min_gradient);
+    let mut stack = Vec::new();
+    for i in 0..w * h {
+        if is_maximum[i] && magnitude[i] >= strong && !is_edge[i] {
+            is_edge[i] = true;
+            stack.push(i);
+            while let Some(j) = stack.pop() {
+                let (x, y) = (j % w, j / w);
+                for ny in y.saturating_sub(1)..=(y + 1).min(h - 1) {
+                    for nx in x.saturating_sub(1)..=(x + 1).min(w - 1) {
+                        let n = ny * w + nx;
+                        if is_maximum[n] && !is_edge[n] && magnitude[n] >= weak {
+                            is_edge[n] = true;
+                            stack.push(n);
+                        }
+                    }
+                }
+            }
+        }
+    }
+    (is_edge, strong)
+}
+
+/// The edge pixels as records, localised to a fraction of a pixel by a parabola through the
+/// magnitudes across the edge, and each pixel's record index (`u32::MAX` where none).
+fn edge_records(
+    gradients: &Gradients,
+    is_edge: &[bool],
+    strong_threshold: f32,
+    params: &EdgeParams,
+) -> (Vec<EdgeRecord>, Vec<u32>) {
+    let w = gradients.width;
+    let Gradients {
+        gx, gy, magnitude, ..
+    } = gradients;
+    let mut record_of_pixel = vec![u32::MAX; is_edge.len()];
+    let mut edges = Vec::new();
+    for i in 0..is_edge.len() {
+        if !is_edge[i] {
+            continue;
+        }
+        let (x, y) = (i % w, i / w);
+        let (dx, dy) = nms_direction(gx[i], gy[i]);
+        let (backward, forward) = gradients.across(x, y);
+        let (m_back, m0, m_fwd) = (magnitude[backward], magnitude[i], magnitude[forward]);
+        let curvature = m_back - 2.0 * m0 + m_fwd;
+        let offset = if curvature < 0.0 {
+            (0.5 * (m_back - m_fwd) / curvature).clamp(-0.5, 0.5)
+        } else {
+            0.0
+        };
+        let length = (gx[i] * gx[i] + gy[i] * gy[i])
+            .sqrt()
+            .max(MIN_GRADIENT_LENGTH);
+        let theta = gy[i].atan2(gx[i]);
+        let channels = (0..NUM_CHANNELS)
+            .filter(|&c| {
+                let centre = c as f32 * std::f32::consts::PI / NUM_CHANNELS as f32;
+                angular_distance_mod_pi(theta, centre) < CHANNEL_HALF_WIDTH_RAD
+            })
+            .fold(0u8, |bits, c| bits | (1 << c));
+        record_of_pixel[i] = edges.len() as u32;
+        edges.push(EdgeRecord {
+            position: [x as f32 + offset * dx as f32, y as f32 + offset * dy as f32],
+            normal: [gx[i] / length, gy[i] / length],
+            strength: (m0 / (params.full_strength_factor * strong_threshold))
+                .clamp(params.min_strength, 1.0),
+            channels,
+        });
+    }
+    (edges, record_of_pixel)
 }
 
 /// The neighbour direction along a gradient, quantised to 4 directions (for non-maximum
