@@ -5,7 +5,7 @@
 //! points this writes `<stem>.<entry point>.glsl` into `OUT_DIR` (to read when debugging) and
 //! `glsl_shaders.rs`, which `src/render/shaders.rs` includes: one `GlslProgram` constant per file
 //! with the sources and the names the WebGL code binds by (uniform blocks are named per stage,
-//! samplers have no layout bindings in ES 3.00; see TOOLCHAIN.md).
+//! samplers have no layout bindings in ES 3.00; see `docs/development.md`).
 //!
 //! A shader that does not parse or validate fails the build with naga's diagnostic.
 

@@ -213,6 +213,192 @@ struct Samples {
     jobs: Vec<String>,
 }
 
+/// The tokens the load uses: one staff token, one vehicle token per vehicle.
+struct Tokens {
+    staff: String,
+    vehicles: Vec<String>,
+}
+
+async fn issue_tokens(database_url: &str, vehicles: usize) -> anyhow::Result<Tokens> {
+    let store = Store::connect(database_url).await?;
+    let now = xrcal_server::clock::now_ms();
+    let staff =
+        xrcal_server::auth::issue_token(&store, Role::Staff, None, Some("load".into()), now)
+            .await?
+            .secret;
+    let mut tokens = Vec::new();
+    for v in 0..vehicles {
+        let id = format!("load-car-{v:03}");
+        let token =
+            xrcal_server::auth::issue_token(&store, Role::Vehicle, Some(id.clone()), None, now)
+                .await?;
+        tokens.push(token.secret);
+    }
+    store.close().await;
+    Ok(Tokens {
+        staff,
+        vehicles: tokens,
+    })
+}
+
+async fn wait_until_ready(http: &reqwest::Client, base: &str) -> anyhow::Result<()> {
+    let started = Instant::now();
+    loop {
+        if let Ok(r) = http.get(format!("{base}/readyz")).send().await
+            && r.status() == 200
+        {
+            return Ok(());
+        }
+        if started.elapsed() > Duration::from_secs(60) {
+            bail!("{base}/readyz did not answer 200 within 60 s");
+        }
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+}
+
+/// Samples the server's RSS every 100 ms until `stop` (VmHWM is read at the end too; sampling
+/// also gives the peak VmRSS).
+fn spawn_memory_sampler(
+    pid: u32,
+    stop: Arc<AtomicBool>,
+    peak_rss: Arc<AtomicU64>,
+) -> tokio::task::JoinHandle<()> {
+    tokio::spawn(async move {
+        while !stop.load(Ordering::Relaxed) {
+            if let Some((rss, _)) = memory_of(pid) {
+                peak_rss.fetch_max(rss, Ordering::Relaxed);
+            }
+            tokio::time::sleep(Duration::from_millis(100)).await;
+        }
+    })
+}
+
+/// One vehicle: uploads back to back until `deadline`, each with its own idempotency key.
+async fn upload_until(
+    http: reqwest::Client,
+    base: String,
+    (vehicle, token): (usize, String),
+    scan: axum::body::Bytes,
+    samples: Arc<Mutex<Samples>>,
+    deadline: Instant,
+) {
+    let mut n = 0u64;
+    while Instant::now() < deadline {
+        n += 1;
+        let sent = Instant::now();
+        let outcome = http
+            .post(format!("{base}/api/v1/scans"))
+            .bearer_auth(&token)
+            .header("content-type", "application/x-mcap")
+            .header("idempotency-key", format!("load-{vehicle}-{n}"))
+            .body(scan.clone())
+            .send()
+            .await;
+        let result = match outcome {
+            Ok(response) => {
+                let status = response.status().as_u16();
+                let body: Value = response.json().await.unwrap_or(Value::Null);
+                if status == 201 {
+                    Ok(body)
+                } else {
+                    Err(format!("{status} {body}"))
+                }
+            }
+            Err(e) => Err(e.to_string()),
+        };
+        let ms = sent.elapsed().as_secs_f64() * 1000.0;
+        let Ok(mut s) = samples.lock() else { return };
+        match result {
+            Ok(body) => {
+                s.upload_ms.push(ms);
+                for job in body["jobs"].as_array().into_iter().flatten() {
+                    if let Some(id) = job["job_id"].as_str() {
+                        s.jobs.push(id.to_owned());
+                    }
+                }
+            }
+            Err(e) => s.upload_errors.push(e),
+        }
+    }
+}
+
+/// The poller: `GET /jobs/{id}` on known jobs, round robin, back to back, until `stop`.
+async fn poll_jobs(
+    http: reqwest::Client,
+    base: String,
+    staff: String,
+    samples: Arc<Mutex<Samples>>,
+    stop: Arc<AtomicBool>,
+) {
+    let mut next = 0usize;
+    while !stop.load(Ordering::Relaxed) {
+        let job = samples
+            .lock()
+            .ok()
+            .and_then(|s| (!s.jobs.is_empty()).then(|| s.jobs[next % s.jobs.len()].clone()));
+        let Some(job) = job else {
+            tokio::time::sleep(Duration::from_millis(10)).await;
+            continue;
+        };
+        next += 1;
+        let sent = Instant::now();
+        let ok = match http
+            .get(format!("{base}/api/v1/jobs/{job}"))
+            .bearer_auth(&staff)
+            .send()
+            .await
+        {
+            Ok(r) => r.status() == 200 && r.bytes().await.is_ok(),
+            Err(_) => false,
+        };
+        let ms = sent.elapsed().as_secs_f64() * 1000.0;
+        if let Ok(mut s) = samples.lock() {
+            if ok {
+                s.poll_ms.push(ms);
+            } else {
+                s.poll_errors += 1;
+            }
+        }
+    }
+}
+
+/// What the server said at the end.
+struct ServerState {
+    /// `(VmRSS, VmHWM)` in bytes.
+    memory: Option<(u64, u64)>,
+    peak_sampled_rss: u64,
+    backlog: Option<f64>,
+    ready: Option<f64>,
+    waiting: Option<f64>,
+    meshing: Option<f64>,
+    failed: Option<f64>,
+}
+
+impl ServerState {
+    async fn read(
+        http: &reqwest::Client,
+        base: &str,
+        pid: Option<u32>,
+        peak_sampled_rss: u64,
+    ) -> anyhow::Result<Self> {
+        let metrics = http
+            .get(format!("{base}/metrics"))
+            .send()
+            .await?
+            .text()
+            .await?;
+        Ok(Self {
+            memory: pid.and_then(memory_of),
+            peak_sampled_rss,
+            backlog: gauge(&metrics, "xrcal_queue_depth"),
+            ready: gauge(&metrics, "xrcal_jobs{status=\"ready\"}"),
+            waiting: gauge(&metrics, "xrcal_jobs{status=\"received\"}"),
+            meshing: gauge(&metrics, "xrcal_jobs{status=\"meshing\"}"),
+            failed: gauge(&metrics, "xrcal_jobs{status=\"failed\"}"),
+        })
+    }
+}
+
 #[tokio::main]
 async fn main() -> anyhow::Result<()> {
     let args = Args::parse();
@@ -233,21 +419,7 @@ async fn main() -> anyhow::Result<()> {
             )
         }
     };
-    let store = Store::connect(&database_url).await?;
-    let now = xrcal_server::http::now_ms();
-    let staff =
-        xrcal_server::auth::issue_token(&store, Role::Staff, None, Some("load".into()), now)
-            .await?
-            .secret;
-    let mut vehicles = Vec::new();
-    for v in 0..args.vehicles {
-        let id = format!("load-car-{v:03}");
-        let token =
-            xrcal_server::auth::issue_token(&store, Role::Vehicle, Some(id.clone()), None, now)
-                .await?;
-        vehicles.push(token.secret);
-    }
-    store.close().await;
+    let tokens = issue_tokens(&database_url, args.vehicles).await?;
     let served = match served {
         Some(()) => Some(
             start_server(
@@ -270,18 +442,7 @@ async fn main() -> anyhow::Result<()> {
         .timeout(Duration::from_secs(300))
         .pool_max_idle_per_host(args.vehicles + 8)
         .build()?;
-    let started = Instant::now();
-    loop {
-        if let Ok(r) = http.get(format!("{base}/readyz")).send().await
-            && r.status() == 200
-        {
-            break;
-        }
-        if started.elapsed() > Duration::from_secs(60) {
-            bail!("{base}/readyz did not answer 200 within 60 s");
-        }
-        tokio::time::sleep(Duration::from_millis(50)).await;
-    }
+    wait_until_ready(&http, &base).await?;
     eprintln!(
         "load: {} vehicles × {scan_name} ({:.2} MiB) for {} s against {base}",
         args.vehicles,
@@ -294,113 +455,25 @@ async fn main() -> anyhow::Result<()> {
     let peak_rss = Arc::new(AtomicU64::new(0));
     let run_started = Instant::now();
     let deadline = run_started + Duration::from_secs_f64(args.seconds);
-
-    // Memory sampler (VmHWM is read at the end too; sampling also gives the peak VmRSS).
-    let sampler = pid.map(|pid| {
-        let (stop, peak_rss) = (stop.clone(), peak_rss.clone());
-        tokio::spawn(async move {
-            while !stop.load(Ordering::Relaxed) {
-                if let Some((rss, _)) = memory_of(pid) {
-                    peak_rss.fetch_max(rss, Ordering::Relaxed);
-                }
-                tokio::time::sleep(Duration::from_millis(100)).await;
-            }
-        })
-    });
-
-    // Uploaders.
+    let sampler = pid.map(|pid| spawn_memory_sampler(pid, stop.clone(), peak_rss.clone()));
     let mut uploaders = tokio::task::JoinSet::new();
-    for (v, token) in vehicles.iter().enumerate() {
-        let (http, base, token, scan, samples) = (
+    for vehicle in tokens.vehicles.into_iter().enumerate() {
+        uploaders.spawn(upload_until(
             http.clone(),
             base.clone(),
-            token.clone(),
+            vehicle,
             scan.clone(),
             samples.clone(),
-        );
-        uploaders.spawn(async move {
-            let mut n = 0u64;
-            while Instant::now() < deadline {
-                n += 1;
-                let sent = Instant::now();
-                let outcome = http
-                    .post(format!("{base}/api/v1/scans"))
-                    .bearer_auth(&token)
-                    .header("content-type", "application/x-mcap")
-                    .header("idempotency-key", format!("load-{v}-{n}"))
-                    .body(scan.clone())
-                    .send()
-                    .await;
-                let result = match outcome {
-                    Ok(response) => {
-                        let status = response.status().as_u16();
-                        let body: Value = response.json().await.unwrap_or(Value::Null);
-                        if status == 201 {
-                            Ok(body)
-                        } else {
-                            Err(format!("{status} {body}"))
-                        }
-                    }
-                    Err(e) => Err(e.to_string()),
-                };
-                let ms = sent.elapsed().as_secs_f64() * 1000.0;
-                let Ok(mut s) = samples.lock() else { return };
-                match result {
-                    Ok(body) => {
-                        s.upload_ms.push(ms);
-                        for job in body["jobs"].as_array().into_iter().flatten() {
-                            if let Some(id) = job["job_id"].as_str() {
-                                s.jobs.push(id.to_owned());
-                            }
-                        }
-                    }
-                    Err(e) => s.upload_errors.push(e),
-                }
-            }
-        });
+            deadline,
+        ));
     }
-
-    // The poller: GET /jobs/{id} on known jobs, round robin, back to back.
-    let poller = {
-        let (http, base, staff, samples, stop) = (
-            http.clone(),
-            base.clone(),
-            staff.clone(),
-            samples.clone(),
-            stop.clone(),
-        );
-        tokio::spawn(async move {
-            let mut next = 0usize;
-            while !stop.load(Ordering::Relaxed) {
-                let job = samples.lock().ok().and_then(|s| {
-                    (!s.jobs.is_empty()).then(|| s.jobs[next % s.jobs.len()].clone())
-                });
-                let Some(job) = job else {
-                    tokio::time::sleep(Duration::from_millis(10)).await;
-                    continue;
-                };
-                next += 1;
-                let sent = Instant::now();
-                let ok = match http
-                    .get(format!("{base}/api/v1/jobs/{job}"))
-                    .bearer_auth(&staff)
-                    .send()
-                    .await
-                {
-                    Ok(r) => r.status() == 200 && r.bytes().await.is_ok(),
-                    Err(_) => false,
-                };
-                let ms = sent.elapsed().as_secs_f64() * 1000.0;
-                if let Ok(mut s) = samples.lock() {
-                    if ok {
-                        s.poll_ms.push(ms);
-                    } else {
-                        s.poll_errors += 1;
-                    }
-                }
-            }
-        })
-    };
+    let poller = tokio::spawn(poll_jobs(
+        http.clone(),
+        base.clone(),
+        tokens.staff,
+        samples.clone(),
+        stop.clone(),
+    ));
 
     while uploaders.join_next().await.is_some() {}
     let upload_seconds = run_started.elapsed().as_secs_f64();
@@ -409,28 +482,36 @@ async fn main() -> anyhow::Result<()> {
     if let Some(sampler) = sampler {
         let _ = sampler.await;
     }
-    let memory = pid.and_then(memory_of);
-    let metrics = http
-        .get(format!("{base}/metrics"))
-        .send()
-        .await?
-        .text()
-        .await?;
-    let backlog = gauge(&metrics, "xrcal_queue_depth");
-    let ready = gauge(&metrics, "xrcal_jobs{status=\"ready\"}");
-    let waiting = gauge(&metrics, "xrcal_jobs{status=\"received\"}");
-    let meshing = gauge(&metrics, "xrcal_jobs{status=\"meshing\"}");
-    let failed = gauge(&metrics, "xrcal_jobs{status=\"failed\"}");
+    let server = ServerState::read(&http, &base, pid, peak_rss.load(Ordering::Relaxed)).await?;
     drop(served);
+    let samples = std::mem::take(&mut *samples.lock().map_err(|_| anyhow::anyhow!("poisoned"))?);
+    report(
+        &args,
+        &scan_name,
+        scan.len(),
+        upload_seconds,
+        samples,
+        &server,
+    );
+    Ok(())
+}
 
-    let s = std::mem::take(&mut *samples.lock().map_err(|_| anyhow::anyhow!("poisoned"))?);
+/// Prints the table and the JSON line.
+fn report(
+    args: &Args,
+    scan_name: &str,
+    scan_bytes: usize,
+    upload_seconds: f64,
+    s: Samples,
+    server: &ServerState,
+) {
     let uploads = s.upload_ms.len();
     let upload = sorted(s.upload_ms);
     let poll = sorted(s.poll_ms);
     let mib = |b: u64| b as f64 / 1048576.0;
-    let in_flight_bytes = (args.vehicles * scan.len()) as u64;
+    let in_flight_bytes = (args.vehicles * scan_bytes) as u64;
     let rss_target = 300.0 + 3.0 * mib(in_flight_bytes);
-    let hwm = memory.map(|(_, hwm)| mib(hwm));
+    let hwm = server.memory.map(|(_, hwm)| mib(hwm));
     let per_second = uploads as f64 / upload_seconds;
     let (p50, p99) = (quantile(&upload, 0.5), quantile(&upload, 0.99));
     let (g50, g99) = (quantile(&poll, 0.5), quantile(&poll, 0.99));
@@ -438,13 +519,13 @@ async fn main() -> anyhow::Result<()> {
     println!(
         "xrcal load: {} vehicles, {scan_name} ({:.2} MiB), {upload_seconds:.1} s",
         args.vehicles,
-        mib(scan.len() as u64)
+        mib(scan_bytes as u64)
     );
     println!("| measure | value | target |");
     println!("| --- | --- | --- |");
     println!(
         "| uploads (201) | {uploads} ({per_second:.2}/s, {:.1} MiB/s) | |",
-        per_second * mib(scan.len() as u64)
+        per_second * mib(scan_bytes as u64)
     );
     println!("| upload errors | {} | 0 |", s.upload_errors.len());
     println!("| upload latency p50 / p99 | {p50:.0} / {p99:.0} ms | |");
@@ -462,11 +543,11 @@ async fn main() -> anyhow::Result<()> {
     }
     println!(
         "| queue backlog at the end | {} work items ({} jobs received, {} meshing, {} ready, {} failed) | meshing (1 worker) is slower than the uploads |",
-        fmt(backlog),
-        fmt(waiting),
-        fmt(meshing),
-        fmt(ready),
-        fmt(failed)
+        fmt(server.backlog),
+        fmt(server.waiting),
+        fmt(server.meshing),
+        fmt(server.ready),
+        fmt(server.failed)
     );
     if let Some(first) = s.upload_errors.first() {
         eprintln!("first upload error: {first}");
@@ -474,7 +555,7 @@ async fn main() -> anyhow::Result<()> {
     let report = json!({
         "vehicles": args.vehicles,
         "scan": scan_name,
-        "scan_bytes": scan.len(),
+        "scan_bytes": scan_bytes,
         "seconds": upload_seconds,
         "uploads": uploads,
         "uploads_per_second": per_second,
@@ -485,13 +566,12 @@ async fn main() -> anyhow::Result<()> {
         "get_job_ms": {"p50": g50, "p99": g99},
         "get_job_p99_target_ms": 50,
         "peak_rss_mib": hwm,
-        "peak_sampled_rss_mib": mib(peak_rss.load(Ordering::Relaxed)),
+        "peak_sampled_rss_mib": mib(server.peak_sampled_rss),
         "peak_rss_target_mib": rss_target,
-        "queue_backlog": backlog,
-        "jobs": {"received": waiting, "meshing": meshing, "ready": ready, "failed": failed},
+        "queue_backlog": server.backlog,
+        "jobs": {"received": server.waiting, "meshing": server.meshing, "ready": server.ready, "failed": server.failed},
     });
     println!("{report}");
-    Ok(())
 }
 
 fn fmt(value: Option<f64>) -> String {

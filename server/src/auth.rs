@@ -2,12 +2,11 @@
 
 use sha2::{Digest, Sha256};
 
+use crate::ids::random_text;
 use crate::storage::{NewToken, Role, Store, TokenRecord};
 
 /// Every token starts with this, so a leaked one is easy to find in a scan of code or logs.
 pub const TOKEN_PREFIX: &str = "xrcal_";
-
-const ALPHABET: &[u8] = b"0123456789ABCDEFGHIJKLMNOPQRSTUVWXYZabcdefghijklmnopqrstuvwxyz";
 
 /// Random characters per token: 32 of 62 symbols is about 190 bits.
 const TOKEN_RANDOM_CHARS: usize = 32;
@@ -44,32 +43,6 @@ fn short_id(id: &str) -> &str {
     &id[..id.len().min(8)]
 }
 
-/// Random alphanumeric text from the operating system's generator.
-pub fn random_text(len: usize) -> anyhow::Result<String> {
-    let mut bytes = vec![0u8; len * 2];
-    getrandom::fill(&mut bytes)
-        .map_err(|e| anyhow::anyhow!("the system random generator failed: {e}"))?;
-    // Rejection sampling keeps every symbol equally likely.
-    let limit = 256 - 256 % ALPHABET.len();
-    let mut text = String::with_capacity(len);
-    let mut source: Vec<u8> = bytes;
-    let mut next = 0;
-    while text.len() < len {
-        if next == source.len() {
-            source = vec![0u8; 64];
-            getrandom::fill(&mut source)
-                .map_err(|e| anyhow::anyhow!("the system random generator failed: {e}"))?;
-            next = 0;
-        }
-        let byte = source[next];
-        next += 1;
-        if usize::from(byte) < limit {
-            text.push(char::from(ALPHABET[usize::from(byte) % ALPHABET.len()]));
-        }
-    }
-    Ok(text)
-}
-
 /// SHA-256 of a token, hex: the only form a token is stored in.
 pub fn hash_token(token: &str) -> String {
     let digest = Sha256::digest(token.as_bytes());
@@ -104,7 +77,7 @@ pub async fn issue_token(
         role.as_str(),
         random_text(TOKEN_RANDOM_CHARS)?
     );
-    let token_id = format!("tok_{}", random_text(16)?);
+    let token_id = crate::ids::new_id(crate::ids::IdKind::Token)?;
     store
         .create_token(&NewToken {
             token_id: token_id.clone(),
@@ -134,12 +107,7 @@ mod tests {
     use super::*;
 
     #[test]
-    fn tokens_are_random_and_hashes_stable() {
-        let a = random_text(32).unwrap();
-        let b = random_text(32).unwrap();
-        assert_eq!(a.len(), 32);
-        assert_ne!(a, b);
-        assert!(a.bytes().all(|c| c.is_ascii_alphanumeric()));
+    fn token_hashes_are_stable() {
         assert_eq!(hash_token("xrcal_staff_x"), hash_token("xrcal_staff_x"));
         assert_eq!(
             hash_token("abc"),

@@ -27,6 +27,27 @@ pub trait BlobStore: Send + Sync + std::fmt::Debug {
     ) -> BoxFuture<'a, anyhow::Result<Vec<(String, SystemTime)>>>;
 }
 
+/// The one naming scheme of the blobs a scan leads to.
+pub mod keys {
+    /// The folder of uploaded scans (the janitor sweeps it for orphans).
+    pub const SCANS_PREFIX: &str = "scans/";
+
+    /// An uploaded scan, as it arrived (MCAP).
+    pub fn scan(scan_id: &str) -> String {
+        format!("{SCANS_PREFIX}{scan_id}.mcap")
+    }
+
+    /// A scan's surface mesh (binary glTF, lidar frame), one for all its cameras.
+    pub fn mesh(scan_id: &str) -> String {
+        format!("meshes/{scan_id}.glb")
+    }
+
+    /// A job's camera image (PNG).
+    pub fn image(job_id: &str) -> String {
+        format!("images/{job_id}.png")
+    }
+}
+
 /// Opens the blob store a URL names: `file://PATH` (relative paths are relative to the working
 /// directory).
 pub fn open(url: &str) -> anyhow::Result<Arc<dyn BlobStore>> {
@@ -104,7 +125,7 @@ impl BlobStore for LocalBlobs {
             let target = self.path_of(key)?;
             let temp = self
                 .staging
-                .join(format!("put-{}", crate::auth::random_text(16)?));
+                .join(format!("put-{}", crate::ids::random_text(16)?));
             tokio::task::spawn_blocking(move || {
                 std::fs::write(&temp, &bytes)
                     .with_context(|| format!("writing {}", temp.display()))?;

@@ -7,10 +7,12 @@ use anyhow::Context;
 use xrcal_shared::protocol::JobStatus;
 use xrcal_shared::synth::{LidarPreset, SynthOptions, synthesize};
 
-use crate::auth::{IssuedToken, issue_token, random_text};
-use crate::http::upload::{StagedScan, commit_scan};
-use crate::http::{AppState, now_ms};
+use crate::auth::{IssuedToken, issue_token};
+use crate::clock::now_ms;
+use crate::ids::random_text;
 use crate::mcap_write::{ChunkCompression, write_mcap};
+use crate::service::AppState;
+use crate::service::scans::{CommitError, StagedScan, commit_scan};
 use crate::storage::{JobFilter, Role};
 
 /// The demo's vehicle.
@@ -70,10 +72,8 @@ pub async fn prepare(state: &AppState) -> anyhow::Result<Demo> {
             let (response, _) = commit_scan(state, DEMO_VEHICLE, Some("xrcal-demo"), staged)
                 .await
                 .map_err(|e| match e {
-                    crate::http::upload::CommitError::Invalid(e) => {
-                        anyhow::anyhow!("the demo scan is invalid: {e}")
-                    }
-                    crate::http::upload::CommitError::Internal(e) => e,
+                    CommitError::Invalid(e) => anyhow::anyhow!("the demo scan is invalid: {e}"),
+                    CommitError::Internal(e) => e,
                 })?;
             response
                 .jobs

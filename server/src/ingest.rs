@@ -5,6 +5,7 @@
 use std::collections::BTreeMap;
 
 use mcap::records::Record;
+use xrcal_shared::protocol::ErrorCode;
 use xrcal_shared::scan::{Scan, ScanAssembler, ScanError, ScanLimits};
 
 /// The MCAP magic bytes at both ends of a file.
@@ -49,24 +50,24 @@ pub enum IngestError {
 }
 
 impl IngestError {
-    /// A stable snake_case code for API errors.
-    pub fn code(&self) -> &'static str {
+    /// The stable code of the API error.
+    pub fn code(&self) -> ErrorCode {
         match self {
-            Self::FileTooLarge { .. } => "scan_too_large",
-            Self::NotMcap => "not_mcap",
-            Self::Truncated { .. } => "scan_truncated",
-            Self::ChunkTooLarge { .. } => "chunk_too_large",
-            Self::Container { .. } | Self::UnknownChannel { .. } => "scan_damaged",
+            Self::FileTooLarge { .. } => ErrorCode::ScanTooLarge,
+            Self::NotMcap => ErrorCode::NotMcap,
+            Self::Truncated { .. } => ErrorCode::ScanTruncated,
+            Self::ChunkTooLarge { .. } => ErrorCode::ChunkTooLarge,
+            Self::Container { .. } | Self::UnknownChannel { .. } => ErrorCode::ScanDamaged,
             Self::Scan(e) => match e {
                 ScanError::NoPointCloud { .. } | ScanError::EmptyPointCloud { .. } => {
-                    "no_point_cloud"
+                    ErrorCode::NoPointCloud
                 }
-                ScanError::NoCameraInfo { .. } => "no_camera_info",
-                ScanError::NoCamera { .. } | ScanError::NoImage { .. } => "no_camera",
+                ScanError::NoCameraInfo { .. } => ErrorCode::NoCameraInfo,
+                ScanError::NoCamera { .. } | ScanError::NoImage { .. } => ErrorCode::NoCamera,
                 ScanError::NoTransformPath { .. } | ScanError::BadTransform { .. } => {
-                    "no_transform"
+                    ErrorCode::NoTransform
                 }
-                _ => "scan_invalid",
+                _ => ErrorCode::ScanInvalid,
             },
         }
     }

@@ -5,7 +5,8 @@
 
 use std::time::{Duration, SystemTime};
 
-use crate::http::AppState;
+use crate::blobs::keys;
+use crate::service::AppState;
 
 /// How often the sweep runs after the one at start-up.
 const SWEEP_PERIOD: Duration = Duration::from_secs(3600);
@@ -25,7 +26,7 @@ pub async fn sweep(state: &AppState) -> anyhow::Result<Swept> {
         .checked_sub(state.config.storage.orphan_age)
         .unwrap_or(SystemTime::UNIX_EPOCH);
     let mut swept = Swept::default();
-    for (key, modified) in state.blobs.list("scans/").await? {
+    for (key, modified) in state.blobs.list(keys::SCANS_PREFIX).await? {
         if modified <= cutoff && !state.store.scan_blob_is_referenced(&key).await? {
             state.blobs.delete(&key).await?;
             swept.orphan_scans += 1;

@@ -234,7 +234,7 @@ fn bad_scans_fail_with_typed_errors_and_bounded_memory() {
         let (result, peak_bytes) = decode_measured(bytes);
         let err = result.expect_err(name);
         assert!(is_expected(&err), "{name}: unexpected error {err:?}");
-        assert!(!err.to_string().is_empty() && !err.code().is_empty());
+        assert!(!err.to_string().is_empty() && !err.code().as_str().is_empty());
         // Twice the file, plus a fixed allowance for decompressor state (zstd's context).
         let bound = 2 * bytes.len() + (1 << 20);
         assert!(

@@ -317,7 +317,7 @@ async fn check_delivered(demo: &Demo, final_pose: &Value) {
     );
 }
 
-/// The benchmark's numbers (README "Performance"): wasm CPU time per frame, all frames and
+/// The benchmark's numbers (`docs/performance.md`): wasm CPU time per frame, all frames and
 /// those in which the pose changed, on the demo's VLS-128 mesh.
 fn print_frame_cost(mode: &str, cost: &Value) {
     eprintln!(

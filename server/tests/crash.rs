@@ -435,8 +435,8 @@ async fn check_log(
         seqs.last(),
         seqs.len()
     );
-    for (seq, edit_json) in &log.edits {
-        let stored: Value = serde_json::from_str(edit_json)?;
+    for (seq, edit) in &log.edits {
+        let stored: Value = serde_json::to_value(edit)?;
         let sent = edit_for(*seq, initial);
         ensure!(
             stored == sent,
@@ -614,7 +614,7 @@ async fn session_edits_survive_sigkill(db: &TestDb) -> anyhow::Result<()> {
 
 /// Work lease during the meshing test.
 const WORK_LEASE_SECS: u64 = 2;
-/// The worker's longest sleep between queue checks (`jobs::POLL_FALLBACK`).
+/// The worker's longest sleep between queue checks (`worker::POLL_FALLBACK`).
 const POLL_FALLBACK_SECS: u64 = 5;
 /// Room for a loaded machine: start-up, meshing a small scan in a debug build.
 const MARGIN_SECS: u64 = 30;
@@ -720,15 +720,25 @@ async fn meshing_resumes_after_worker_killed(db: &TestDb) -> anyhow::Result<()> 
         ensure!(mesh.status() == 200, "mesh: {}", mesh.status());
         xrcal_shared::mesh::read_glb(&mesh.bytes().await?)
             .map_err(|e| anyhow::anyhow!("the mesh does not read: {e}"))?;
-        let row = sqlx::query("SELECT state, attempts FROM work WHERE subject = $1")
-            .bind(&scan_id)
-            .fetch_one(&pool)
-            .await?;
-        let (state, attempts): (String, i64) = (row.try_get("state")?, row.try_get("attempts")?);
-        ensure!(
-            (state.as_str(), attempts) == ("done", 2),
-            "work item {state}, {attempts} attempts"
-        );
+        // The worker completes its item just after the jobs turn ready: wait for that.
+        let completed_by = Instant::now() + Duration::from_secs(MARGIN_SECS);
+        loop {
+            let row = sqlx::query("SELECT state, attempts FROM work WHERE subject = $1")
+                .bind(&scan_id)
+                .fetch_one(&pool)
+                .await?;
+            let (state, attempts): (String, i64) =
+                (row.try_get("state")?, row.try_get("attempts")?);
+            if state == "running" && Instant::now() < completed_by {
+                tokio::time::sleep(Duration::from_millis(50)).await;
+                continue;
+            }
+            ensure!(
+                (state.as_str(), attempts) == ("done", 2),
+                "work item {state}, {attempts} attempts"
+            );
+            break;
+        }
         pool.close().await;
         Ok(())
     })

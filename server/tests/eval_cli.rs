@@ -1,4 +1,4 @@
-//! `xrcal eval` on one real KITTI scan: the command runs, its `--json` has the shape INTERFACES.md
+//! `xrcal eval` on one real KITTI scan: the command runs, its `--json` has the shape `docs/api.md`
 //! gives, and refinement from a start 1° and 10 cm off brings the rotation closer to the truth.
 //! Skips (with a message) when `../shared/data` is absent.
 #![allow(clippy::unwrap_used)] // test code: a panic is the failure report

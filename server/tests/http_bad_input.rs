@@ -8,6 +8,7 @@ use common::db::TestDb;
 use common::server::{TestServer, synthetic_scan_bytes};
 use serde_json::{Value, json};
 use xrcal_server::storage::Role;
+use xrcal_shared::protocol::Edit;
 
 /// What is stored: scans, and files in the blob folder (staging included).
 async fn stored(server: &TestServer) -> (i64, usize) {
@@ -459,14 +460,9 @@ async fn bad_requests_are_refused_and_store_nothing(db: &TestDb) -> anyhow::Resu
     assert_eq!(second.next().await["state"]["last_seq"], 3);
     assert!(second.ended().await);
     let edits = server.state.store.load_session(&job_id).await?.edits;
-    let stored: Vec<(u64, &str)> = edits.iter().map(|(s, e)| (*s, e.as_str())).collect();
     assert_eq!(
-        stored,
-        [
-            (1, r#"{"undo":{}}"#),
-            (2, r#"{"redo":{}}"#),
-            (3, r#"{"undo":{}}"#)
-        ]
+        edits,
+        [(1, Edit::Undo {}), (2, Edit::Redo {}), (3, Edit::Undo {})]
     );
     Ok(())
 }

@@ -393,14 +393,14 @@ async fn refinement_reaches_the_session_as_a_proposal(db: &TestDb) -> anyhow::Re
         "it starts from the session's pose"
     );
     let refine_id = queued["refine_id"].as_str().unwrap().to_owned();
-    let request: Value = serde_json::from_str(
-        &server
+    let request = serde_json::to_value(
+        server
             .state
             .store
             .get_refinement(&refine_id)
             .await?
             .expect("the refinement is stored")
-            .request_json,
+            .request,
     )?;
     assert_eq!(request["hand_aligned"], start, "{request}");
     assert_eq!(request["anchors"][0]["id"], "a1", "{request}");

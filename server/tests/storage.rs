@@ -12,9 +12,11 @@ use std::time::Duration;
 
 use common::db::TestDb;
 use xrcal_server::storage::{
-    AppendEdit, Backend, ClaimOutcome, Cursor, InsertScan, JobFilter, JobRecord, NewJob, NewScan,
-    NewToken, Notification, Role, StoreError, SubmitOutcome, WorkFailure, WorkState, rfc3339_ms,
+    AppendEdit, Backend, ClaimOutcome, Cursor, InsertScan, JobFilter, JobFrames, JobRecord, NewJob,
+    NewScan, NewToken, Notification, Role, StoreError, SubmitOutcome, Work, WorkFailure, WorkState,
+    rfc3339_ms,
 };
+use xrcal_shared::camera::CameraModel;
 use xrcal_shared::pose::{PoseMatrix, RigidTransform};
 use xrcal_shared::protocol::{
     Anchor, Edit, JobResult, JobStatus, MeshCounts, SessionModel, Uncertainty, UploadResponse,
@@ -56,12 +58,33 @@ fn new_scan(scan_id: &str, vehicle: &str, key: Option<&str>, cameras: &[&str], a
             .map(|camera| NewJob {
                 job_id: format!("{scan_id}-{camera}"),
                 camera: (*camera).to_owned(),
-                camera_model_json: r#"{"model":"pinhole"}"#.to_owned(),
-                initial_pose_json: r#"{"camera_from_lidar":"identity"}"#.to_owned(),
-                frames_json: r#"{"lidar":"lidar_top"}"#.to_owned(),
+                camera_model: test_camera(),
+                initial_pose: PoseMatrix::from(RigidTransform::IDENTITY),
+                frames: JobFrames {
+                    lidar_frame: "lidar_top".to_owned(),
+                    camera_frame: (*camera).to_owned(),
+                    ..JobFrames::default()
+                },
             })
             .collect(),
+        mesh_max_attempts: 5,
     }
+}
+
+fn mesh(scan_id: &str) -> Work {
+    Work::MeshScan {
+        scan_id: scan_id.to_owned(),
+    }
+}
+
+fn refinement(refine_id: &str) -> Work {
+    Work::Refine {
+        refine_id: refine_id.to_owned(),
+    }
+}
+
+fn test_camera() -> CameraModel {
+    CameraModel::pinhole(1280, 720, 900.0, 900.0, 640.0, 360.0)
 }
 
 fn created(outcome: InsertScan) -> UploadResponse {
@@ -222,7 +245,10 @@ async fn upload_is_idempotent(db: &TestDb) -> anyhow::Result<()> {
     let job = store.get_job("s1-cam_a").await?.unwrap();
     assert_eq!(job.status, JobStatus::Received);
     assert_eq!(job.scan_id, "s1");
-    assert_eq!(job.camera_model_json, r#"{"model":"pinhole"}"#);
+    assert_eq!(job.camera_model, test_camera());
+    assert_eq!(job.initial_pose, PoseMatrix::from(RigidTransform::IDENTITY));
+    assert_eq!(job.frames.lidar_frame, "lidar_top");
+    assert_eq!(job.frames.camera_frame, "cam_a");
     assert_eq!(job.mesh, None);
     assert_eq!(statuses(&job), [JobStatus::Received]);
     let view = job.view();
@@ -499,23 +525,20 @@ async fn work_is_claimed_in_order_and_taken_over_after_lease_expiry(
     let store = db.store().await;
     assert_eq!(store.claim_work("w1", T0, 100).await?, None);
     assert_eq!(store.next_work_due(T0).await?, None);
-    let a = store.enqueue_work("mesh", "a", "{}", 0, 5, T0).await?;
-    let b = store
-        .enqueue_work("refine", "b", r#"{"x":1}"#, 5, 5, T0)
-        .await?;
-    let c = store.enqueue_work("mesh", "c", "{}", 0, 5, T0).await?;
+    let a = store.enqueue_work(&mesh("a"), 0, 5, T0).await?;
+    let b = store.enqueue_work(&refinement("b"), 5, 5, T0).await?;
+    let c = store.enqueue_work(&mesh("c"), 0, 5, T0).await?;
     assert_eq!(store.queue_depth().await?, 3);
     assert_eq!(store.next_work_due(T0 + 7).await?, Some(T0 + 7), "due now");
 
     // Priority first, then age.
     let first = store.claim_work("w1", T0, 100).await?.unwrap();
-    assert_eq!((first.id, first.kind.as_str()), (b, "refine"));
-    assert_eq!(first.payload, r#"{"x":1}"#);
+    assert_eq!((first.id, first.work), (b, Ok(refinement("b"))));
     assert_eq!((first.attempts, first.max_attempts), (1, 5));
     assert!(store.complete_work(b, "w1").await?);
     assert!(!store.complete_work(b, "w1").await?, "done only once");
     let second = store.claim_work("w1", T0, 100).await?.unwrap();
-    assert_eq!((second.id, second.subject.as_str()), (a, "a"));
+    assert_eq!((second.id, second.work), (a, Ok(mesh("a"))));
     let third = store.claim_work("w2", T0 + 10, 100).await?.unwrap();
     assert_eq!(third.id, c);
     assert_eq!(store.claim_work("w2", T0 + 20, 100).await?, None);
@@ -563,7 +586,7 @@ async fn work_is_claimed_in_order_and_taken_over_after_lease_expiry(
 
 async fn failed_work_retries_then_gives_up(db: &TestDb) -> anyhow::Result<()> {
     let store = db.store().await;
-    let id = store.enqueue_work("mesh", "s1", "{}", 0, 3, T0).await?;
+    let id = store.enqueue_work(&mesh("s1"), 0, 3, T0).await?;
     let mut now = T0;
     for attempt in 1..=3 {
         let item = store.claim_work("w1", now, 1000).await?.unwrap();
@@ -590,7 +613,7 @@ async fn failed_work_retries_then_gives_up(db: &TestDb) -> anyhow::Result<()> {
     assert_eq!(store.queue_depth().await?, 0);
 
     // No retry asked: given up at once.
-    let once = store.enqueue_work("mesh", "s2", "{}", 0, 3, T0).await?;
+    let once = store.enqueue_work(&mesh("s2"), 0, 3, T0).await?;
     store.claim_work("w1", now, 1000).await?.unwrap();
     assert_eq!(
         store.fail_work(once, "w1", "bad scan", None).await?,
@@ -598,7 +621,7 @@ async fn failed_work_retries_then_gives_up(db: &TestDb) -> anyhow::Result<()> {
     );
 
     // A worker that dies on every attempt: past max_attempts the item says so.
-    let poison = store.enqueue_work("mesh", "s3", "{}", 0, 1, T0).await?;
+    let poison = store.enqueue_work(&mesh("s3"), 0, 1, T0).await?;
     let item = store.claim_work("w1", now, 10).await?.unwrap();
     assert!(!item.is_exhausted());
     let again = store.claim_work("w2", now + 10, 10).await?.unwrap();
@@ -620,7 +643,7 @@ async fn concurrent_workers_never_share_an_item(db: &TestDb) -> anyhow::Result<(
     const ITEMS: usize = 40;
     for i in 0..ITEMS {
         store
-            .enqueue_work("mesh", &format!("s{i}"), "{}", (i % 3) as i32, 5, T0)
+            .enqueue_work(&mesh(&format!("s{i}")), (i % 3) as i32, 5, T0)
             .await?;
     }
     let workers: Vec<_> = (0..4)
@@ -811,7 +834,7 @@ async fn session_edits_are_ordered_checked_and_durable(db: &TestDb) -> anyhow::R
         .claim_job(&job, "tok_alice", "alice", t, LEASE_MS)
         .await?;
 
-    // Real edits and the snapshots the server would store with them.
+    // Real edits.
     let edits = [
         Edit::SetPose {
             camera_from_lidar: PoseMatrix::from(RigidTransform::IDENTITY),
@@ -823,64 +846,56 @@ async fn session_edits_are_ordered_checked_and_durable(db: &TestDb) -> anyhow::R
         }),
         Edit::Undo {},
     ];
-    let edit_json: Vec<String> = edits
-        .iter()
-        .map(|e| serde_json::to_string(e).unwrap())
-        .collect();
     let mut model = SessionModel::new(PoseMatrix::from(RigidTransform::IDENTITY));
     assert_eq!(store.load_session(&job).await?.edits, []);
-    assert_eq!(store.session_snapshot(&job).await?, None);
-    let mut snapshots = Vec::new();
-    for (i, json) in edit_json.iter().enumerate() {
+    for (i, edit) in edits.iter().enumerate() {
         let seq = i as u64 + 1;
-        model.apply(seq, &edits[i]).unwrap();
-        let snapshot = serde_json::to_string(&model.snapshot())?;
+        model.apply(seq, edit).unwrap();
         assert_eq!(
             store
-                .append_edit(&job, "tok_alice", seq, json, &snapshot, t + seq as i64)
+                .append_edit(&job, "tok_alice", seq, edit, t + seq as i64)
                 .await?,
             AppendEdit::Appended
         );
-        snapshots.push(snapshot);
     }
+    let after_three = model.snapshot();
+    let redo = Edit::Redo {};
     assert_eq!(
         store
-            .append_edit(&job, "tok_alice", 2, &edit_json[1], "{}", t + 10)
+            .append_edit(&job, "tok_alice", 2, &edits[1], t + 10)
             .await?,
         AppendEdit::Duplicate,
         "a resend of the stored edit"
     );
     assert_eq!(
         store
-            .append_edit(&job, "tok_alice", 2, r#"{"undo":{}}"#, "{}", t + 10)
+            .append_edit(&job, "tok_alice", 2, &Edit::Undo {}, t + 10)
             .await?,
         AppendEdit::Conflict { last_seq: 3 },
         "another edit under a stored seq (a second device)"
     );
-    assert!(store.is_stored_edit(&job, 2, &edit_json[1]).await?);
-    assert!(!store.is_stored_edit(&job, 2, r#"{"undo":{}}"#).await?);
-    assert!(!store.is_stored_edit(&job, 9, &edit_json[1]).await?);
+    assert!(store.is_stored_edit(&job, 2, &edits[1]).await?);
+    assert!(!store.is_stored_edit(&job, 2, &Edit::Undo {}).await?);
+    assert!(!store.is_stored_edit(&job, 9, &edits[1]).await?);
     assert_eq!(
         store
-            .append_edit(&job, "tok_alice", 5, "{}", "{}", t + 10)
+            .append_edit(&job, "tok_alice", 5, &redo, t + 10)
             .await?,
         AppendEdit::Gap { expected: 4 }
     );
     assert_eq!(
+        store.append_edit(&job, "tok_bob", 4, &redo, t + 10).await?,
+        AppendEdit::NotHolder
+    );
+    assert_eq!(
         store
-            .append_edit(&job, "tok_bob", 4, "{}", "{}", t + 10)
+            .append_edit("nope", "tok_alice", 1, &redo, t + 10)
             .await?,
         AppendEdit::NotHolder
     );
     assert_eq!(
         store
-            .append_edit("nope", "tok_alice", 1, "{}", "{}", t + 10)
-            .await?,
-        AppendEdit::NotHolder
-    );
-    assert_eq!(
-        store
-            .append_edit(&job, "tok_alice", 4, "{}", "{}", t + LEASE_MS)
+            .append_edit(&job, "tok_alice", 4, &redo, t + LEASE_MS)
             .await?,
         AppendEdit::NotHolder,
         "an expired claim may not edit"
@@ -892,7 +907,7 @@ async fn session_edits_are_ordered_checked_and_durable(db: &TestDb) -> anyhow::R
             let (store, job) = (store.clone(), job.clone());
             tokio::spawn(async move {
                 store
-                    .append_edit(&job, "tok_alice", 4, r#"{"redo":{}}"#, "{\"n\":4}", t + 20)
+                    .append_edit(&job, "tok_alice", 4, &Edit::Redo {}, t + 20)
                     .await
             })
         })
@@ -910,19 +925,22 @@ async fn session_edits_are_ordered_checked_and_durable(db: &TestDb) -> anyhow::R
     let log = store.load_session(&job).await?;
     let seqs: Vec<u64> = log.edits.iter().map(|(seq, _)| *seq).collect();
     assert_eq!(seqs, [1, 2, 3, 4]);
-    assert_eq!(log.edits[0].1, edit_json[0]);
-    assert_eq!(log.edits[2].1, edit_json[2]);
+    assert_eq!(log.edits[0].1, edits[0]);
+    assert_eq!(log.edits[2].1, edits[2]);
+    assert_eq!(log.edits[3].1, Edit::Redo {});
     assert_eq!(
-        store.session_snapshot(&job).await?,
-        Some((4, "{\"n\":4}".to_owned()))
+        store
+            .append_edit(&job, "tok_alice", 6, &redo, t + 30)
+            .await?,
+        AppendEdit::Gap { expected: 5 },
+        "the session's last seq is the log's"
     );
     // The server rebuilds the state by replaying the log.
     let mut replayed = SessionModel::new(PoseMatrix::from(RigidTransform::IDENTITY));
-    for (seq, json) in &log.edits[..3] {
-        let edit: Edit = serde_json::from_str(json)?;
-        replayed.apply(*seq, &edit).unwrap();
+    for (seq, edit) in &log.edits[..3] {
+        replayed.apply(*seq, edit).unwrap();
     }
-    assert_eq!(serde_json::to_string(&replayed.snapshot())?, snapshots[2]);
+    assert_eq!(replayed.snapshot(), after_three);
     Ok(())
 }
 
@@ -989,8 +1007,14 @@ async fn acknowledged_edits_survive_sigkill(db: &TestDb) -> anyhow::Result<()> {
         (1..=seqs.len() as u64).collect::<Vec<_>>(),
         "no holes"
     );
-    let (last_seq, _) = store.session_snapshot(&job).await?.unwrap();
-    assert_eq!(last_seq, seqs.len() as u64);
+    // The session's last seq is the log's: the next edit must be the one after it.
+    let next = seqs.len() as u64 + 2;
+    assert_eq!(
+        store
+            .append_edit(&job, "tok_alice", next, &Edit::Undo {}, T0 + 2)
+            .await?,
+        AppendEdit::Gap { expected: next - 1 }
+    );
     Ok(())
 }
 
@@ -1007,9 +1031,11 @@ async fn sigkill_child() {
     };
     let store = xrcal_server::storage::Store::connect(&url).await.unwrap();
     for seq in 1..=100_000_u64 {
-        let edit = format!(r#"{{"seq":{seq}}}"#);
+        let edit = Edit::RemoveAnchor {
+            id: format!("a{seq}"),
+        };
         let outcome = store
-            .append_edit(&job, "tok_alice", seq, &edit, &edit, T0 + 1)
+            .append_edit(&job, "tok_alice", seq, &edit, T0 + 1)
             .await
             .unwrap();
         assert_eq!(outcome, AppendEdit::Appended);
@@ -1141,7 +1167,7 @@ async fn changes_are_notified(db: &TestDb) -> anyhow::Result<()> {
         ]
     );
     store
-        .enqueue_work("refine", "s1-cam1", "{}", 1, 3, T0 + 2)
+        .enqueue_work(&refinement("s1-cam1"), 1, 3, T0 + 2)
         .await?;
     assert_eq!(next().await?, Notification::Work);
     store

@@ -5,7 +5,7 @@
 // Why an R32F colour target holding metric z, not a depth texture:
 // - WebGL2 can render to depth textures, but reading them back as values needs a comparison
 //   sampler (`sampler2DShadow`), and naga cannot translate a plain depth-texture read to GLSL ES
-//   3.00 (TOOLCHAIN.md); R32F + `textureLoad` (→ `texelFetch`) works the same in both worlds
+//   3.00 (docs/development.md); R32F + `textureLoad` (→ `texelFetch`) works the same in both worlds
 //   (WebGL2 needs `EXT_color_buffer_float` to render to it, which every WebXR browser has).
 // - The occlusion bias is then in metres (`Projection.occlusion_bias_m`), the same number on
 //   every platform, instead of in non-linear window depth whose range differs between GL

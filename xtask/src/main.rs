@@ -5,11 +5,14 @@
 //! - `cargo xtask build-web`: builds the wasm client into `web/pkg/`.
 //! - `cargo xtask run`: builds everything and runs `xrcal serve --demo`.
 //! - `cargo xtask setup`: only the installation step of `test`.
+//! - `cargo xtask check-layers`: only the layer check of `test` (see `layers.rs`).
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
 use anyhow::{Context, bail};
+
+mod layers;
 
 /// Must equal the `wasm-bindgen` version in Cargo.lock.
 const WASM_BINDGEN_VERSION: &str = "0.2.130";
@@ -28,8 +31,9 @@ fn main() -> anyhow::Result<()> {
         Some("build-web") => build_web(&root, true),
         Some("test") => test(&root, &args[1..]),
         Some("run") => run_demo(&root, &args[1..]),
+        Some("check-layers") => layers::check(&root),
         _ => {
-            eprintln!("usage: cargo xtask <setup|build-web|test|run>");
+            eprintln!("usage: cargo xtask <setup|build-web|test|run|check-layers>");
             std::process::exit(2);
         }
     }
@@ -249,6 +253,8 @@ fn test(root: &Path, extra: &[String]) -> anyhow::Result<()> {
     setup_npm(root)?;
     step("fmt");
     run(cargo().args(["fmt", "--all", "--check"]))?;
+    step("layers");
+    layers::check(root)?;
     step("clippy (native)");
     run(cargo().args([
         "clippy",

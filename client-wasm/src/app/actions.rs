@@ -2,11 +2,11 @@
 //! wait for the server to hold every edit first: refine and submit.
 
 use wasm_bindgen::JsValue;
+use xrcal_shared::protocol::routes::{JobEndpoint, Route};
 
 use super::{App, AppRef};
 use crate::browser::sleep_ms;
 use crate::input::interaction::Ray;
-use crate::net::routes;
 use crate::ui::panel::Action;
 
 impl App {
@@ -46,7 +46,9 @@ impl App {
                     };
                     // The server refines from its own copy of the pose: wait for the edits.
                     wait_until_saved(&app).await;
-                    let result = api.post(&routes::refine(&job), None).await;
+                    let result = api
+                        .post(&Route::JobPart(&job, JobEndpoint::Refine).path(), None)
+                        .await;
                     if let Err(error) = result {
                         app.borrow_mut().calibration.last_error = error.as_string();
                     }
@@ -90,7 +92,12 @@ pub async fn submit(app: &AppRef) -> Result<String, JsValue> {
         )
     };
     let body = serde_json::json!({ "camera_from_lidar": pose }).to_string();
-    let answer = api.post(&routes::submit(&job), Some(&body)).await?;
+    let answer = api
+        .post(
+            &Route::JobPart(&job, JobEndpoint::Submit).path(),
+            Some(&body),
+        )
+        .await?;
     app.borrow_mut().calibration.last_error = Some("submitted: the vehicle has its pose".into());
     Ok(answer)
 }

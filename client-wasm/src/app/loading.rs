@@ -9,7 +9,8 @@ use wasm_bindgen::prelude::*;
 use web_sys::{HtmlCanvasElement, WebGl2RenderingContext as Gl};
 use xrcal_shared::camera::CameraModel;
 use xrcal_shared::mesh::read_glb;
-use xrcal_shared::pose::PoseMatrix;
+use xrcal_shared::protocol::InitialPose;
+use xrcal_shared::protocol::routes::{JobEndpoint, Route};
 
 use super::desktop::start_desktop_loop;
 use super::{App, AppRef};
@@ -17,7 +18,7 @@ use crate::browser::js_error;
 use crate::input::install_desktop_input;
 use crate::input::interaction::OrbitView;
 use crate::net::socket::{EditSocket, connect};
-use crate::net::{Api, decode_image, routes};
+use crate::net::{Api, decode_image};
 use crate::render::renderer::Renderer;
 use crate::session::calibration::Calibration;
 use crate::ui::frame_cost::FrameCost;
@@ -29,18 +30,23 @@ impl App {
         api: Api,
         job_id: String,
     ) -> Result<AppRef, JsValue> {
-        api.post(&routes::claim(&job_id), None).await?;
-        let camera_json = api.get_text(&routes::camera(&job_id)).await?;
+        api.post(&Route::JobPart(&job_id, JobEndpoint::Claim).path(), None)
+            .await?;
+        let camera_json = api
+            .get_text(&Route::JobPart(&job_id, JobEndpoint::Camera).path())
+            .await?;
         let camera: CameraModel = serde_json::from_str(&camera_json).map_err(js_error)?;
-        let initial_json = api.get_text(&routes::initial(&job_id)).await?;
-        #[derive(serde::Deserialize)]
-        struct Initial {
-            camera_from_lidar: PoseMatrix,
-        }
-        let initial: Initial = serde_json::from_str(&initial_json).map_err(js_error)?;
-        let glb = api.get_bytes(&routes::mesh(&job_id)).await?;
+        let initial_json = api
+            .get_text(&Route::JobPart(&job_id, JobEndpoint::Initial).path())
+            .await?;
+        let initial: InitialPose = serde_json::from_str(&initial_json).map_err(js_error)?;
+        let glb = api
+            .get_bytes(&Route::JobPart(&job_id, JobEndpoint::Mesh).path())
+            .await?;
         let mesh = read_glb(&glb).map_err(js_error)?;
-        let image = api.get_bytes(&routes::image(&job_id)).await?;
+        let image = api
+            .get_bytes(&Route::JobPart(&job_id, JobEndpoint::Image).path())
+            .await?;
         let (width, height, rgba) = decode_image(&image).await?;
         if (width, height) != (camera.width, camera.height) {
             return Err(js_error(format!(

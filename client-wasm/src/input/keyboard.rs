@@ -1,4 +1,4 @@
-//! The keyboard (README "Calibrating"): nudges, the step, undo and redo, anchors, layers,
+//! The keyboard (README.md, "Calibrating"): nudges, the step, undo and redo, anchors, layers,
 //! precision. The page's own fields keep their keys.
 
 use wasm_bindgen::JsValue;
@@ -38,7 +38,7 @@ fn is_typing_target(event: &KeyboardEvent) -> bool {
         })
 }
 
-/// The keyboard map (README "Calibrating"): W/S forward/back, A/D left/right, R/F up/down,
+/// The keyboard map (README.md, "Calibrating"): W/S forward/back, A/D left/right, R/F up/down,
 /// I/K pitch, J/L yaw, U/O roll, [ ] step, Ctrl+Z / Ctrl+Y undo/redo, Backspace removes the
 /// newest anchor, P points, N range/intensity, M wireframe, T projected image, C camera model,
 /// V the classic overlay, X precision.

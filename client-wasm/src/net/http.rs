@@ -6,9 +6,6 @@ use wasm_bindgen::{JsCast as _, JsValue};
 use wasm_bindgen_futures::JsFuture;
 use web_sys::{Request, RequestInit, Response};
 
-/// The API's prefix (INTERFACES.md).
-pub const API_PREFIX: &str = "/api/v1";
-
 /// Where the service is and who is asking.
 #[derive(Debug, Clone)]
 pub struct Api {
@@ -31,8 +28,9 @@ fn error_text(status: u16, body: &str) -> String {
 }
 
 impl Api {
+    /// `path` is a whole API path (`Route::path`).
     fn url(&self, path: &str) -> String {
-        format!("{}{API_PREFIX}{path}", self.origin)
+        format!("{}{path}", self.origin)
     }
 
     async fn request(

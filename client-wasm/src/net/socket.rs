@@ -7,10 +7,11 @@ use wasm_bindgen::JsValue;
 use wasm_bindgen::prelude::*;
 use web_sys::{MessageEvent, WebSocket};
 use xrcal_shared::protocol::ServerFrame;
+use xrcal_shared::protocol::routes::{JobEndpoint, Route};
 
 use crate::app::AppRef;
 use crate::browser::sleep_ms;
-use crate::net::{API_PREFIX, Api, routes};
+use crate::net::Api;
 
 /// The first reconnect comes this soon after a lost connection, milliseconds; later tries back
 /// off to at most [`MAX_RECONNECT_DELAY_MS`] (a refused or unreachable server is not hammered).
@@ -76,7 +77,10 @@ impl Api {
         } else {
             self.origin.clone()
         };
-        format!("{ws_origin}{API_PREFIX}{}", routes::session(job_id))
+        format!(
+            "{ws_origin}{}",
+            Route::JobPart(job_id, JobEndpoint::Session).path()
+        )
     }
 
     /// The subprotocols: `xrcal` and `bearer.<token>` (a browser cannot set headers on a
@@ -165,7 +169,10 @@ async fn reconnect(app: AppRef, delay_ms: i32) {
         let this = app.borrow();
         (this.api.clone(), this.job_id.clone())
     };
-    if let Err(error) = api.post(&routes::claim(&job_id), None).await {
+    if let Err(error) = api
+        .post(&Route::JobPart(&job_id, JobEndpoint::Claim).path(), None)
+        .await
+    {
         app.borrow_mut().calibration.last_error = error.as_string();
     }
     if let Err(error) = connect(&app) {

@@ -8,7 +8,9 @@ use xrcal_shared::anchors::{AnchorSolution, AnchorSolver};
 use xrcal_shared::camera::CameraModel;
 use xrcal_shared::mesh::{RayIndex, SurfaceMesh};
 use xrcal_shared::pose::{PoseMatrix, RigidTransform};
-use xrcal_shared::protocol::{Anchor, Edit, ErrorBody, Proposal, ServerFrame, SessionModel};
+use xrcal_shared::protocol::{
+    Anchor, Edit, ErrorBody, ErrorCode, Proposal, ServerFrame, SessionModel,
+};
 
 use crate::input::interaction::{Dof, PoseReadout, nudge};
 use crate::session::stream::EditStream;
@@ -282,9 +284,9 @@ impl Calibration {
     /// An error frame from the server: the one place the client tells error codes apart (the
     /// edit stream renumbers after these); every error's message goes to the panel.
     fn on_server_error(&mut self, error: ErrorBody) {
-        match error.code.as_str() {
-            "bad_edit" => self.stream.on_refused(),
-            "seq_conflict" | "seq_gap" => self.stream.on_conflict(),
+        match error.code {
+            ErrorCode::BadEdit => self.stream.on_refused(),
+            ErrorCode::SeqConflict | ErrorCode::SeqGap => self.stream.on_conflict(),
             _ => {}
         }
         self.last_error = Some(error.message);

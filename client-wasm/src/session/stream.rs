@@ -1,4 +1,4 @@
-//! The client half of the edit stream (INTERFACES.md): numbers edits, coalesces pose edits, keeps
+//! The client half of the edit stream (`docs/api.md`): numbers edits, coalesces pose edits, keeps
 //! every edit until the server acknowledges it and resends what is unacknowledged after a
 //! reconnect. Pure bookkeeping, no IO: the WebSocket code feeds it events and sends what
 //! [`EditStream::frames_to_send`] returns, so the rules are tested natively.
@@ -7,7 +7,7 @@ use std::collections::VecDeque;
 
 use xrcal_shared::protocol::{ClientFrame, Edit, SessionSnapshot};
 
-/// At most this many pose edits per second reach the server (INTERFACES.md: ~30).
+/// At most this many pose edits per second reach the server (`docs/api.md`: ~30).
 pub const MAX_POSE_EDITS_PER_SECOND: f64 = 30.0;
 
 /// What the indicator shows.

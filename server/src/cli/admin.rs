@@ -3,8 +3,8 @@
 use clap::Subcommand;
 
 use super::Failure;
+use crate::clock::now_ms;
 use crate::config::DEFAULT_DATABASE_URL;
-use crate::http::now_ms;
 use crate::storage::{Role, Store};
 
 #[derive(Debug, clap::Args)]

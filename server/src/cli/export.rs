@@ -1,6 +1,5 @@
 //! `xrcal export JOB_ID --format json|tf-static|urdf|opencv-yaml|kitti [--database URL]`.
 
-use xrcal_shared::camera::CameraModel;
 use xrcal_shared::protocol::JobStatus;
 
 use super::Failure;
@@ -42,19 +41,19 @@ pub(crate) fn run(args: &ExportArgs) -> Result<(), Failure> {
             )));
         }
     };
-    let frames: serde_json::Value =
-        serde_json::from_str(&job.frames_json).map_err(|e| Failure::internal(&e.into(), false))?;
-    let camera: CameraModel = serde_json::from_str(&job.camera_model_json)
-        .map_err(|e| Failure::internal(&e.into(), false))?;
     let extrinsic = Extrinsic {
         job_id: &job.job_id,
-        lidar_frame: frames["lidar_frame"].as_str().unwrap_or("lidar"),
-        camera_frame: frames["camera_frame"].as_str().unwrap_or(&job.camera),
+        lidar_frame: non_empty(&job.frames.lidar_frame).unwrap_or("lidar"),
+        camera_frame: non_empty(&job.frames.camera_frame).unwrap_or(&job.camera),
         camera_from_lidar: result.camera_from_lidar.transform(),
         uncertainty: result.uncertainty,
-        camera: &camera,
+        camera: &job.camera_model,
         delivered_at: &result.delivered_at,
     };
     print!("{}", render(args.format, &extrinsic));
     Ok(())
+}
+
+fn non_empty(text: &str) -> Option<&str> {
+    (!text.is_empty()).then_some(text)
 }

@@ -1,4 +1,4 @@
-//! The `xrcal` command line (see INTERFACES.md for the contract).
+//! The `xrcal` command line (`docs/api.md` is the contract).
 
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
@@ -135,7 +135,7 @@ impl Failure {
 
     pub(crate) fn ingest(e: &IngestError, as_json: bool) -> Self {
         Self {
-            code: e.code(),
+            code: e.code().as_str(),
             message: e.to_string(),
             exit_code: 3,
             as_json,

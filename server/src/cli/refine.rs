@@ -139,7 +139,7 @@ fn read_initial(path: &Path, as_json: bool) -> Result<InitialPose, Failure> {
     })
 }
 
-/// The JSON of INTERFACES.md (`camera`, `camera_from_lidar`, `initial`, `cost_initial`,
+/// The JSON of `docs/api.md` (`camera`, `camera_from_lidar`, `initial`, `cost_initial`,
 /// `cost_final`, `uncertainty`, `millis`) plus `refused`, `axes`, `notes` and `stats`.
 pub(crate) fn outcome_json(
     camera: &str,

@@ -7,10 +7,11 @@ use anyhow::Context;
 
 use super::Failure;
 use crate::config::ServiceConfig;
-use crate::http::{AppState, app};
+use crate::http::app;
 use crate::metrics::{Metrics, RateLimiter};
 use crate::notify::Notifier;
-use crate::storage::Store;
+use crate::service::AppState;
+use crate::storage::{Store, redact_url};
 
 #[derive(Debug, clap::Args)]
 pub(crate) struct ServeArgs {
@@ -35,7 +36,7 @@ pub async fn build_state(config: ServiceConfig) -> anyhow::Result<AppState> {
         .with_context(|| {
             format!(
                 "opening the database {}",
-                redact(&config.storage.database_url)
+                redact_url(&config.storage.database_url)
             )
         })?;
     let blobs = crate::blobs::open(&config.storage.blobs_url)?;
@@ -51,20 +52,6 @@ pub async fn build_state(config: ServiceConfig) -> anyhow::Result<AppState> {
         metrics: Arc::new(Metrics::default()),
         upload_limiter,
     })
-}
-
-/// Hides a password in a database URL.
-pub fn redact(url: &str) -> String {
-    match (url.find("://"), url.rfind('@')) {
-        (Some(scheme_end), Some(at)) if at > scheme_end => {
-            let credentials = &url[scheme_end + 3..at];
-            match credentials.split_once(':') {
-                Some((user, _)) => format!("{}{user}:***{}", &url[..scheme_end + 3], &url[at..]),
-                None => url.to_owned(),
-            }
-        }
-        _ => url.to_owned(),
-    }
 }
 
 async fn shutdown_signal() {
@@ -93,12 +80,12 @@ async fn serve(args: &ServeArgs) -> anyhow::Result<()> {
         .context("removing what interrupted uploads left")?;
     crate::janitor::spawn_periodic(state.clone());
     state.notifier.spawn_database_listener(state.store.clone());
-    crate::jobs::spawn_workers(&state);
+    crate::worker::spawn_workers(&state);
     let listener = tokio::net::TcpListener::bind(listen)
         .await
         .with_context(|| format!("binding {listen}"))?;
     let local = listener.local_addr()?;
-    tracing::info!(database = %redact(&state.config.storage.database_url), blobs = %state.config.storage.blobs_url, "xrcal serving on http://{local}");
+    tracing::info!(database = %redact_url(&state.config.storage.database_url), blobs = %state.config.storage.blobs_url, "xrcal serving on http://{local}");
     let server =
         axum::serve(listener, app(state.clone())).with_graceful_shutdown(shutdown_signal());
     let serving = tokio::spawn(async move { server.await });

@@ -7,7 +7,8 @@ use std::time::{Duration, Instant};
 
 use base64::Engine as _;
 use sha2::{Digest, Sha256};
-use xrcal_shared::protocol::UploadResponse;
+use xrcal_shared::protocol::routes::{JobEndpoint, Route};
+use xrcal_shared::protocol::{ApiError, JobResult, JobStatus, PendingResult, UploadResponse};
 
 use super::Failure;
 
@@ -35,34 +36,70 @@ fn is_retryable(status: reqwest::StatusCode) -> bool {
         || status == reqwest::StatusCode::REQUEST_TIMEOUT
 }
 
-async fn upload(args: &UploadArgs) -> Result<(), Failure> {
-    let bytes = tokio::fs::read(&args.file)
-        .await
-        .map_err(|e| Failure::io(&args.file, &e, false))?;
-    let digest = Sha256::digest(&bytes);
-    let key = format!(
-        "sha256-{}",
-        digest
-            .iter()
-            .map(|b| format!("{b:02x}"))
-            .collect::<String>()
-    );
+/// What `--wait` prints per job.
+#[derive(Debug, serde::Serialize)]
+struct DeliveredJob<'a> {
+    job_id: &'a str,
+    camera: &'a str,
+    result: JobResult,
+}
+
+/// The idempotency key (`sha256-<hex>`) and the `Content-Digest` of a file's bytes.
+fn digests(bytes: &[u8]) -> (String, String) {
+    let digest = Sha256::digest(bytes);
+    let hex: String = digest.iter().map(|b| format!("{b:02x}")).collect();
     let content_digest = format!(
         "sha-256=:{}:",
         base64::engine::general_purpose::STANDARD.encode(digest)
     );
+    (format!("sha256-{hex}"), content_digest)
+}
+
+async fn upload(args: &UploadArgs) -> Result<(), Failure> {
+    let bytes = tokio::fs::read(&args.file)
+        .await
+        .map_err(|e| Failure::io(&args.file, &e, false))?;
     let client = reqwest::Client::builder()
         .connect_timeout(Duration::from_secs(10))
         .build()
         .map_err(|e| Failure::internal(&e.into(), false))?;
     let base = args.server.trim_end_matches('/');
+    let response = post_with_retries(&client, base, args, bytes).await?;
+    println!("{}", serde_json::to_string(&response).unwrap_or_default());
+    let Some(wait) = args.wait else { return Ok(()) };
+    let deadline = Instant::now() + Duration::from_secs_f64(wait.max(0.0));
+    let mut results = Vec::new();
+    for job in &response.jobs {
+        let result =
+            wait_for_result(&client, base, &args.token, &job.job_id, deadline, wait).await?;
+        results.push(DeliveredJob {
+            job_id: &job.job_id,
+            camera: &job.camera,
+            result,
+        });
+    }
+    println!(
+        "{}",
+        serde_json::to_string_pretty(&results).unwrap_or_default()
+    );
+    Ok(())
+}
+
+/// Posts the scan, retrying network errors, 5xx, 408 and 429 with exponential backoff (at
+/// least `Retry-After`); the idempotency key makes every retry safe.
+async fn post_with_retries(
+    client: &reqwest::Client,
+    base: &str,
+    args: &UploadArgs,
+    bytes: Vec<u8>,
+) -> Result<UploadResponse, Failure> {
+    let (key, content_digest) = digests(&bytes);
     let bytes = axum::body::Bytes::from(bytes);
     let mut delay = Duration::from_secs(1);
     let mut last_error = String::new();
-    let mut response: Option<UploadResponse> = None;
     for attempt in 1..=args.attempts.max(1) {
         let sent = client
-            .post(format!("{base}/api/v1/scans"))
+            .post(format!("{base}{}", Route::Scans.path()))
             .bearer_auth(&args.token)
             .header("Content-Type", "application/x-mcap")
             .header("Idempotency-Key", &key)
@@ -72,12 +109,10 @@ async fn upload(args: &UploadArgs) -> Result<(), Failure> {
             .await;
         match sent {
             Ok(r) if r.status().is_success() => {
-                response = Some(
-                    r.json()
-                        .await
-                        .map_err(|e| Failure::internal(&e.into(), false))?,
-                );
-                break;
+                return r
+                    .json()
+                    .await
+                    .map_err(|e| Failure::internal(&e.into(), false));
             }
             Ok(r) if is_retryable(r.status()) => {
                 if let Some(secs) = r
@@ -91,15 +126,10 @@ async fn upload(args: &UploadArgs) -> Result<(), Failure> {
             }
             Ok(r) => {
                 let status = r.status();
-                let body: serde_json::Value = r.json().await.unwrap_or_default();
-                let message = body["error"]["message"]
-                    .as_str()
-                    .unwrap_or("no message")
-                    .to_owned();
-                let code = body["error"]["code"]
-                    .as_str()
-                    .unwrap_or("refused")
-                    .to_owned();
+                let (code, message) = match r.json::<ApiError>().await {
+                    Ok(body) => (body.error.code.as_str(), body.error.message),
+                    Err(_) => ("refused", "no message".to_owned()),
+                };
                 return Err(Failure::refused(format!(
                     "the server refused the scan ({status}, {code}): {message}"
                 )));
@@ -115,68 +145,61 @@ async fn upload(args: &UploadArgs) -> Result<(), Failure> {
             delay = (delay * 2).min(Duration::from_secs(60));
         }
     }
-    let response = response.ok_or_else(|| {
-        Failure::refused(format!(
-            "upload failed after {} attempts: {last_error}",
-            args.attempts
-        ))
-    })?;
-    println!("{}", serde_json::to_string(&response).unwrap_or_default());
-    let Some(wait) = args.wait else { return Ok(()) };
-    let deadline = Instant::now() + Duration::from_secs_f64(wait.max(0.0));
-    let mut results = Vec::new();
-    for job in &response.jobs {
-        loop {
-            let remaining = deadline.saturating_duration_since(Instant::now());
-            let poll = remaining.as_secs_f64().min(60.0);
-            let r = client
-                .get(format!(
-                    "{base}/api/v1/jobs/{}/result?wait={poll:.1}",
-                    job.job_id
-                ))
-                .bearer_auth(&args.token)
-                .send()
-                .await;
-            match r {
-                Ok(r) if r.status() == reqwest::StatusCode::OK => {
-                    let result: serde_json::Value = r
-                        .json()
-                        .await
-                        .map_err(|e| Failure::internal(&e.into(), false))?;
-                    results.push(serde_json::json!({"job_id": job.job_id, "camera": job.camera, "result": result}));
-                    break;
-                }
-                Ok(r) if r.status() == reqwest::StatusCode::ACCEPTED => {
-                    let body: serde_json::Value = r.json().await.unwrap_or_default();
-                    if body["status"] == "failed" {
-                        return Err(Failure::refused(format!(
-                            "job {} failed: {}",
-                            job.job_id, body["error"]
-                        )));
-                    }
-                }
-                Ok(r) if !is_retryable(r.status()) => {
+    Err(Failure::refused(format!(
+        "upload failed after {} attempts: {last_error}",
+        args.attempts
+    )))
+}
+
+/// Long-polls a job's result until it is delivered, failed, or `deadline` passes.
+async fn wait_for_result(
+    client: &reqwest::Client,
+    base: &str,
+    token: &str,
+    job_id: &str,
+    deadline: Instant,
+    wait_secs: f64,
+) -> Result<JobResult, Failure> {
+    let path = Route::JobPart(job_id, JobEndpoint::Result).path();
+    loop {
+        let remaining = deadline.saturating_duration_since(Instant::now());
+        let poll = remaining.as_secs_f64().min(60.0);
+        let r = client
+            .get(format!("{base}{path}?wait={poll:.1}"))
+            .bearer_auth(token)
+            .send()
+            .await;
+        match r {
+            Ok(r) if r.status() == reqwest::StatusCode::OK => {
+                return r
+                    .json()
+                    .await
+                    .map_err(|e| Failure::internal(&e.into(), false));
+            }
+            Ok(r) if r.status() == reqwest::StatusCode::ACCEPTED => {
+                if let Ok(pending) = r.json::<PendingResult>().await
+                    && pending.status == JobStatus::Failed
+                {
                     return Err(Failure::refused(format!(
-                        "polling job {} gave {}",
-                        job.job_id,
-                        r.status()
+                        "job {job_id} failed: {}",
+                        pending.error.unwrap_or_default()
                     )));
                 }
-                Ok(_) | Err(_) => tokio::time::sleep(Duration::from_secs(1)).await,
             }
-            if Instant::now() >= deadline {
-                return Err(Failure::timeout(format!(
-                    "no result for job {} within {wait} s",
-                    job.job_id
+            Ok(r) if !is_retryable(r.status()) => {
+                return Err(Failure::refused(format!(
+                    "polling job {job_id} gave {}",
+                    r.status()
                 )));
             }
+            Ok(_) | Err(_) => tokio::time::sleep(Duration::from_secs(1)).await,
+        }
+        if Instant::now() >= deadline {
+            return Err(Failure::timeout(format!(
+                "no result for job {job_id} within {wait_secs} s"
+            )));
         }
     }
-    println!(
-        "{}",
-        serde_json::to_string_pretty(&results).unwrap_or_default()
-    );
-    Ok(())
 }
 
 pub(crate) fn run(args: &UploadArgs) -> Result<(), Failure> {

@@ -1,30 +1,33 @@
 //! What the calibration client loads: the mesh, the image, the intrinsics and the initial pose.
 
+use axum::Json;
 use axum::extract::State;
 use axum::http::{HeaderValue, header};
 use axum::response::{IntoResponse, Response};
+use xrcal_shared::camera::CameraModel;
+use xrcal_shared::protocol::{ErrorCode, InitialPose};
 
-use super::AppState;
-use super::error::{ApiResult, AppError};
 use super::extract::ApiPath;
-use super::jobs::job_for_role;
 use crate::auth::Principal;
-use crate::storage::{JobRecord, Role};
+use crate::blobs::keys;
+use crate::service::access::{CALIBRATORS, job_for_role};
+use crate::service::{ApiResult, AppError, AppState};
+use crate::storage::JobRecord;
 
 async fn staff_job(state: &AppState, principal: &Principal, job_id: &str) -> ApiResult<JobRecord> {
     job_for_role(
         state,
         principal,
         job_id,
-        &[Role::Staff, Role::Admin],
+        CALIBRATORS,
         "load calibration data",
     )
     .await
 }
 
 fn not_ready(job: &JobRecord) -> AppError {
-    AppError::conflict(
-        "not_ready",
+    AppError::new(
+        ErrorCode::NotReady,
         format!(
             "job {} is {}; its mesh and image exist once it is ready",
             job.job_id,
@@ -55,16 +58,6 @@ async fn blob_response(
     Ok(response)
 }
 
-/// The blob key of a scan's mesh.
-pub fn mesh_key(scan_id: &str) -> String {
-    format!("meshes/{scan_id}.glb")
-}
-
-/// The blob key of a job's image.
-pub fn image_key(job_id: &str) -> String {
-    format!("images/{job_id}.png")
-}
-
 /// The surface mesh (binary glTF, lidar frame).
 #[utoipa::path(get, path = "/jobs/{id}/mesh", tag = "calibration", params(("id" = String, Path)),
     responses((status = 200, description = "model/gltf-binary"), (status = 409, description = "not meshed yet")))]
@@ -77,7 +70,7 @@ pub async fn get_mesh(
     if job.mesh.is_none() {
         return Err(not_ready(&job));
     }
-    blob_response(&state, &mesh_key(&job.scan_id), "model/gltf-binary").await
+    blob_response(&state, &keys::mesh(&job.scan_id), "model/gltf-binary").await
 }
 
 /// The camera image (PNG).
@@ -100,9 +93,9 @@ pub async fn get_camera(
     State(state): State<AppState>,
     principal: Principal,
     ApiPath(job_id): ApiPath<String>,
-) -> ApiResult<Response> {
+) -> ApiResult<Json<CameraModel>> {
     let job = staff_job(&state, &principal, &job_id).await?;
-    Ok(json_text(job.camera_model_json))
+    Ok(Json(job.camera_model))
 }
 
 /// The vehicle's initial guess.
@@ -112,19 +105,9 @@ pub async fn get_initial(
     State(state): State<AppState>,
     principal: Principal,
     ApiPath(job_id): ApiPath<String>,
-) -> ApiResult<Response> {
+) -> ApiResult<Json<InitialPose>> {
     let job = staff_job(&state, &principal, &job_id).await?;
-    Ok(json_text(format!(
-        "{{\"camera_from_lidar\":{}}}",
-        job.initial_pose_json
-    )))
-}
-
-fn json_text(text: String) -> Response {
-    let mut response = text.into_response();
-    response.headers_mut().insert(
-        header::CONTENT_TYPE,
-        HeaderValue::from_static("application/json"),
-    );
-    response
+    Ok(Json(InitialPose {
+        camera_from_lidar: job.initial_pose,
+    }))
 }

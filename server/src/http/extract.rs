@@ -6,10 +6,10 @@ use axum::http::request::Parts;
 use axum::http::{HeaderMap, header};
 use serde::de::DeserializeOwned;
 
-use super::AppState;
-use super::error::AppError;
+use xrcal_shared::protocol::ErrorCode;
+
 use crate::auth::{Principal, authenticate};
-use crate::storage::Role;
+use crate::service::{AppError, AppState};
 
 /// The subprotocol prefix a browser uses to send its token on a WebSocket, where it cannot set
 /// headers and a query string would end up in access logs: `Sec-WebSocket-Protocol: xrcal,
@@ -48,15 +48,6 @@ impl FromRequestParts<AppState> for Principal {
     }
 }
 
-/// Refuses roles outside `allowed` with 403.
-pub fn require_role(principal: &Principal, allowed: &[Role], action: &str) -> Result<(), AppError> {
-    if allowed.contains(&principal.role) {
-        Ok(())
-    } else {
-        Err(AppError::forbidden(action))
-    }
-}
-
 /// A JSON body whose rejection is a JSON error.
 #[derive(Debug)]
 pub struct ApiJson<T>(pub T);
@@ -67,9 +58,9 @@ impl<T: DeserializeOwned, S: Send + Sync> FromRequest<S> for ApiJson<T> {
     async fn from_request(req: Request, state: &S) -> Result<Self, Self::Rejection> {
         match axum::Json::<T>::from_request(req, state).await {
             Ok(axum::Json(value)) => Ok(Self(value)),
-            Err(rejection) => Err(AppError::new(
-                rejection.status(),
-                "bad_json",
+            Err(rejection) => Err(AppError::with_status(
+                rejection.status().as_u16(),
+                ErrorCode::BadJson,
                 format!(
                     "the request body is not the expected JSON: {}",
                     rejection.body_text()
@@ -89,7 +80,7 @@ impl<T: DeserializeOwned + Send, S: Send + Sync> FromRequestParts<S> for ApiPath
     async fn from_request_parts(parts: &mut Parts, state: &S) -> Result<Self, Self::Rejection> {
         match axum::extract::Path::<T>::from_request_parts(parts, state).await {
             Ok(axum::extract::Path(value)) => Ok(Self(value)),
-            Err(rejection) => Err(AppError::bad_request("bad_path", rejection.body_text())),
+            Err(rejection) => Err(AppError::new(ErrorCode::BadPath, rejection.body_text())),
         }
     }
 }
@@ -104,8 +95,8 @@ impl<T: DeserializeOwned, S: Send + Sync> FromRequestParts<S> for ApiQuery<T> {
     async fn from_request_parts(parts: &mut Parts, state: &S) -> Result<Self, Self::Rejection> {
         match axum::extract::Query::<T>::from_request_parts(parts, state).await {
             Ok(axum::extract::Query(value)) => Ok(Self(value)),
-            Err(rejection) => Err(AppError::bad_request(
-                "bad_query",
+            Err(rejection) => Err(AppError::new(
+                ErrorCode::BadQuery,
                 format!("the query string is not valid: {}", rejection.body_text()),
             )),
         }

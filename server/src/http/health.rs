@@ -2,15 +2,19 @@
 
 use axum::Json;
 use axum::extract::State;
-use axum::http::{HeaderValue, StatusCode, header};
+use axum::http::{HeaderValue, header};
 use axum::response::{IntoResponse, Response};
 
-use super::AppState;
+use xrcal_shared::protocol::{ErrorCode, HealthStatus};
+
+use crate::service::{AppError, AppState};
 
 /// The process is up.
 #[utoipa::path(get, path = "/healthz", tag = "operations", security(()), responses((status = 200, description = "{\"status\": \"ok\"}")))]
-pub async fn healthz() -> Json<serde_json::Value> {
-    Json(serde_json::json!({"status": "ok"}))
+pub async fn healthz() -> Json<HealthStatus> {
+    Json(HealthStatus {
+        status: "ok".to_owned(),
+    })
 }
 
 /// The database is reachable.
@@ -18,10 +22,12 @@ pub async fn healthz() -> Json<serde_json::Value> {
     responses((status = 200, description = "ready"), (status = 503, description = "the database is unreachable")))]
 pub async fn readyz(State(state): State<AppState>) -> Response {
     if state.store.ping().await {
-        Json(serde_json::json!({"status": "ready"})).into_response()
+        Json(HealthStatus {
+            status: "ready".to_owned(),
+        })
+        .into_response()
     } else {
-        (StatusCode::SERVICE_UNAVAILABLE, Json(serde_json::json!({"error": {"code": "unavailable", "message": "the database is unreachable"}})))
-            .into_response()
+        AppError::new(ErrorCode::Unavailable, "the database is unreachable").into_response()
     }
 }
 

@@ -3,49 +3,13 @@
 use axum::Json;
 use axum::extract::State;
 use serde::Deserialize;
-use xrcal_shared::protocol::{JobList, JobStatus, JobView};
+use xrcal_shared::protocol::{ErrorCode, JobList, JobStatus, JobView};
 
-use super::AppState;
-use super::error::{ApiResult, AppError};
-use super::extract::{ApiPath, ApiQuery, require_role};
+use super::extract::{ApiPath, ApiQuery};
 use crate::auth::Principal;
-use crate::storage::{JobFilter, JobRecord, Role, StoreError};
-
-/// Loads a job the principal may see: a vehicle only its own (another's is "not found").
-pub(crate) async fn visible_job(
-    state: &AppState,
-    principal: &Principal,
-    job_id: &str,
-) -> ApiResult<JobRecord> {
-    let job = state
-        .store
-        .get_job(job_id)
-        .await?
-        .ok_or_else(|| AppError::not_found("job"))?;
-    let is_visible = match principal.role {
-        Role::Vehicle => principal.vehicle_id.as_deref() == Some(job.vehicle_id.as_str()),
-        Role::Staff | Role::Operator | Role::Admin => true,
-    };
-    if is_visible {
-        Ok(job)
-    } else {
-        Err(AppError::not_found("job"))
-    }
-}
-
-/// Loads a job for an action only some roles may take. Visibility is checked first, so another
-/// vehicle's job is "not found" on every route, never "forbidden".
-pub(crate) async fn job_for_role(
-    state: &AppState,
-    principal: &Principal,
-    job_id: &str,
-    allowed: &[Role],
-    action: &str,
-) -> ApiResult<JobRecord> {
-    let job = visible_job(state, principal, job_id).await?;
-    require_role(principal, allowed, action)?;
-    Ok(job)
-}
+use crate::service::access::{OBSERVERS, require_role, visible_job};
+use crate::service::{ApiResult, AppError, AppState};
+use crate::storage::{JobFilter, StoreError};
 
 /// Query of `GET /jobs`.
 #[derive(Debug, Deserialize, utoipa::IntoParams)]
@@ -78,25 +42,21 @@ pub async fn list_jobs(
     principal: Principal,
     ApiQuery(query): ApiQuery<ListQuery>,
 ) -> ApiResult<Json<JobList>> {
-    require_role(
-        &principal,
-        &[Role::Staff, Role::Operator, Role::Admin],
-        "list jobs",
-    )?;
+    require_role(&principal, OBSERVERS, "list jobs")?;
     let status = match query.status.as_deref() {
         None | Some("") => None,
         Some(name) => Some(JobStatus::parse(name).ok_or_else(|| {
             let names: Vec<_> = JobStatus::ALL.iter().map(|s| s.as_str()).collect();
-            AppError::bad_request(
-                "bad_status",
+            AppError::new(
+                ErrorCode::BadStatus,
                 format!("unknown status '{name}'; use one of {}", names.join(", ")),
             )
         })?),
     };
     let limit = query.limit.unwrap_or(50);
     if !(1..=200).contains(&limit) {
-        return Err(AppError::bad_request(
-            "bad_limit",
+        return Err(AppError::new(
+            ErrorCode::BadLimit,
             "limit must be between 1 and 200",
         ));
     }
@@ -108,8 +68,8 @@ pub async fn list_jobs(
     };
     match state.store.list_jobs(&filter).await {
         Ok(list) => Ok(Json(list)),
-        Err(StoreError::BadCursor) => Err(AppError::bad_request(
-            "bad_cursor",
+        Err(StoreError::BadCursor) => Err(AppError::new(
+            ErrorCode::BadCursor,
             "cursor is not a next_cursor this server returned; pass it unchanged",
         )),
         Err(StoreError::Other(e)) => Err(AppError::internal(&e)),

@@ -1,12 +1,10 @@
-//! The HTTP API (INTERFACES.md): one file per action, the router lists them, and the OpenAPI
-//! document is generated from the same route list.
-
-use std::sync::Arc;
-use std::time::Duration;
+//! The HTTP API (`docs/api.md`): one file per action, each translating HTTP to a call of the
+//! service layer (`crate::service`) and back; the router lists them, and the OpenAPI document
+//! is generated from the same route list. Nothing below this layer imports it.
 
 use axum::Router;
 use axum::extract::{MatchedPath, Request, State};
-use axum::http::{HeaderName, StatusCode};
+use axum::http::HeaderName;
 use axum::middleware::{self, Next};
 use axum::response::Response;
 use tower_http::request_id::{MakeRequestUuid, PropagateRequestIdLayer, SetRequestIdLayer};
@@ -16,15 +14,13 @@ use utoipa::OpenApi;
 use utoipa_axum::router::OpenApiRouter;
 use utoipa_axum::routes;
 
-use crate::blobs::BlobStore;
-use crate::config::ServiceConfig;
-use crate::metrics::{Metrics, RateLimiter};
-use crate::notify::Notifier;
-use crate::storage::Store;
+use xrcal_shared::protocol::ErrorCode;
 
-pub mod assets;
+use crate::service::{AppError, AppState};
+
+mod assets;
 mod claims;
-pub mod error;
+mod error;
 pub mod extract;
 mod health;
 mod jobs;
@@ -33,26 +29,7 @@ mod refine;
 mod result;
 pub mod session;
 mod submit;
-pub mod upload;
-
-pub use error::{ApiResult, AppError};
-
-/// Everything a handler needs.
-#[derive(Debug, Clone)]
-pub struct AppState {
-    /// Jobs, sessions, queue, tokens.
-    pub store: Store,
-    /// Scans, meshes, images.
-    pub blobs: Arc<dyn BlobStore>,
-    /// Configuration.
-    pub config: Arc<ServiceConfig>,
-    /// Wake-ups.
-    pub notifier: Notifier,
-    /// Counters.
-    pub metrics: Arc<Metrics>,
-    /// Upload rate limit per token.
-    pub upload_limiter: Arc<RateLimiter>,
-}
+mod upload;
 
 #[derive(OpenApi)]
 #[openapi(
@@ -134,8 +111,7 @@ async fn count_requests(State(state): State<AppState>, request: Request, next: N
 
 async fn not_found() -> AppError {
     AppError::new(
-        StatusCode::NOT_FOUND,
-        "no_route",
+        ErrorCode::NoRoute,
         "no such endpoint; see /api/v1/openapi.json",
     )
 }
@@ -151,7 +127,7 @@ pub fn app(state: AppState) -> Router {
     }
     router
         .method_not_allowed_fallback(|| async {
-            AppError::new(StatusCode::METHOD_NOT_ALLOWED, "method_not_allowed", "this endpoint does not take that method")
+            AppError::new(ErrorCode::MethodNotAllowed, "this endpoint does not take that method")
         })
         .layer(middleware::from_fn_with_state(state.clone(), count_requests))
         .layer(
@@ -166,14 +142,94 @@ pub fn app(state: AppState) -> Router {
         .with_state(state)
 }
 
-/// Milliseconds since the Unix epoch.
-pub fn now_ms() -> i64 {
-    std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .map_or(0, |d| i64::try_from(d.as_millis()).unwrap_or(i64::MAX))
-}
+#[cfg(test)]
+mod tests {
+    use std::collections::BTreeSet;
 
-/// A duration in milliseconds for the store.
-pub fn millis(duration: Duration) -> i64 {
-    i64::try_from(duration.as_millis()).unwrap_or(i64::MAX)
+    use xrcal_shared::protocol::ErrorCode;
+    use xrcal_shared::protocol::routes::Route;
+
+    const METHODS: [&str; 5] = ["get", "post", "put", "patch", "delete"];
+
+    /// `METHOD /path` of every operation in the OpenAPI document the router is built from.
+    fn router_routes() -> BTreeSet<String> {
+        let doc = serde_json::to_value(super::openapi()).unwrap();
+        let mut routes = BTreeSet::new();
+        for (path, item) in doc["paths"].as_object().unwrap() {
+            for method in METHODS {
+                if item.get(method).is_some() {
+                    routes.insert(format!("{} {path}", method.to_uppercase()));
+                }
+            }
+        }
+        routes
+    }
+
+    fn api_doc() -> String {
+        let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../docs/api.md");
+        std::fs::read_to_string(path).unwrap()
+    }
+
+    /// The rows of the first table under `heading`, split into cells.
+    fn table(doc: &str, heading: &str) -> Vec<Vec<String>> {
+        let section = doc
+            .split(&format!("\n{heading}\n"))
+            .nth(1)
+            .unwrap_or_else(|| panic!("docs/api.md has no '{heading}'"));
+        section
+            .lines()
+            .skip_while(|l| !l.starts_with('|'))
+            .take_while(|l| l.starts_with('|'))
+            .skip(2)
+            .map(|l| {
+                l.trim_matches('|')
+                    .split(" | ")
+                    .map(|cell| cell.trim().trim_matches('`').to_owned())
+                    .collect()
+            })
+            .collect()
+    }
+
+    #[test]
+    fn docs_api_lists_exactly_the_routes_of_the_router() {
+        let documented: BTreeSet<String> = table(&api_doc(), "## HTTP routes")
+            .into_iter()
+            .map(|row| row[0].clone())
+            .collect();
+        assert_eq!(documented, router_routes());
+    }
+
+    #[test]
+    fn the_shared_route_helper_builds_the_router_paths() {
+        let helper: BTreeSet<String> = Route::all().iter().map(Route::template).collect();
+        let router: BTreeSet<String> = router_routes()
+            .iter()
+            .map(|route| route.split_once(' ').unwrap().1.to_owned())
+            .collect();
+        assert_eq!(helper, router);
+    }
+
+    #[test]
+    fn docs_api_names_every_error_code_with_its_status() {
+        let doc = api_doc();
+        for code in ErrorCode::ALL {
+            assert!(
+                doc.contains(&format!("`{code}`")),
+                "docs/api.md does not name the error code `{code}`"
+            );
+        }
+        let rows = table(&doc, "## Error codes");
+        assert!(rows.len() > 20, "the error table has {} rows", rows.len());
+        for row in rows {
+            let code = ErrorCode::ALL
+                .into_iter()
+                .find(|c| c.as_str() == row[0])
+                .unwrap_or_else(|| panic!("docs/api.md lists an unknown code `{}`", row[0]));
+            assert_eq!(
+                row[1],
+                code.http_status().to_string(),
+                "the status of `{code}`"
+            );
+        }
+    }
 }

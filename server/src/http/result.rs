@@ -7,13 +7,12 @@ use axum::extract::State;
 use axum::http::StatusCode;
 use axum::response::{IntoResponse, Response};
 use serde::Deserialize;
-use xrcal_shared::protocol::JobStatus;
+use xrcal_shared::protocol::{JobStatus, PendingResult};
 
-use super::AppState;
-use super::error::ApiResult;
 use super::extract::{ApiPath, ApiQuery};
-use super::jobs::visible_job;
 use crate::auth::Principal;
+use crate::service::access::visible_job;
+use crate::service::{ApiResult, AppState};
 
 /// Query of the result endpoint.
 #[derive(Debug, Deserialize, utoipa::IntoParams)]
@@ -58,7 +57,10 @@ pub async fn get_result(
         }
         let now = tokio::time::Instant::now();
         if now >= deadline || job.status == JobStatus::Failed {
-            let body = serde_json::json!({"status": job.status, "error": job.error});
+            let body = PendingResult {
+                status: job.status,
+                error: job.error,
+            };
             return Ok((StatusCode::ACCEPTED, Json(body)).into_response());
         }
         let sleep = (deadline - now).min(POLL_FALLBACK);

@@ -1,7 +1,6 @@
-//! `POST /api/v1/scans`: stream to a staging file (size cap, SHA-256), decode and validate,
-//! then commit the blob and the rows atomically. Nothing is stored for a failed upload.
-
-use std::path::{Path, PathBuf};
+//! `POST /api/v1/scans`: the checks that need no body, then the body streamed to a staging file
+//! (size cap, SHA-256), then the service commits it (`service::scans`). Nothing is stored for a
+//! failed upload.
 
 use axum::body::Body;
 use axum::extract::State;
@@ -11,151 +10,14 @@ use base64::Engine as _;
 use futures::StreamExt;
 use sha2::{Digest, Sha256};
 use tokio::io::AsyncWriteExt;
-use xrcal_shared::protocol::UploadResponse;
-use xrcal_shared::scan::{Scan, ScanLimits};
+use xrcal_shared::protocol::{ErrorCode, UploadResponse};
 
-use super::error::{ApiResult, AppError};
-use super::extract::require_role;
-use super::{AppState, now_ms};
-use crate::auth::{Principal, random_text};
-use crate::ingest::{IngestError, decode_mcap};
-use crate::storage::{InsertScan, NewJob, NewScan, Role};
-
-/// A scan streamed to a staging file, not yet committed.
-#[derive(Debug)]
-pub struct StagedScan {
-    /// The staging file; deleted or moved by [`commit_scan`].
-    pub path: PathBuf,
-    /// Its size.
-    pub size_bytes: u64,
-    /// Its SHA-256, hex.
-    pub sha256_hex: String,
-}
-
-/// Why an upload was refused.
-#[derive(Debug)]
-pub enum CommitError {
-    /// The scan is unusable (4xx).
-    Invalid(IngestError),
-    /// The server failed (5xx).
-    Internal(anyhow::Error),
-}
-
-impl From<CommitError> for AppError {
-    fn from(e: CommitError) -> Self {
-        match e {
-            CommitError::Invalid(e) => {
-                AppError::new(StatusCode::UNPROCESSABLE_ENTITY, e.code(), e.to_string())
-            }
-            CommitError::Internal(e) => AppError::internal(&e),
-        }
-    }
-}
-
-fn remove_quietly(path: &Path) {
-    if let Err(e) = std::fs::remove_file(path)
-        && e.kind() != std::io::ErrorKind::NotFound
-    {
-        tracing::warn!(path = %path.display(), error = %e, "could not remove a staging file");
-    }
-}
-
-fn jobs_for(scan: &Scan) -> Result<Vec<NewJob>, anyhow::Error> {
-    scan.cameras
-        .iter()
-        .map(|camera| {
-            Ok(NewJob {
-                job_id: format!("job_{}", random_text(20)?),
-                camera: camera.name.clone(),
-                camera_model_json: serde_json::to_string(&camera.model)?,
-                initial_pose_json: serde_json::to_string(&camera.camera_from_lidar_guess)?,
-                frames_json: serde_json::json!({
-                    "lidar_frame": scan.lidar.frame_id,
-                    "camera_frame": camera.name,
-                    "lidar_topic": scan.lidar_topic,
-                    "image_topic": camera.image_topic,
-                })
-                .to_string(),
-            })
-        })
-        .collect()
-}
-
-/// Decodes a staged scan and, when valid, stores it with one job per camera. With an
-/// idempotency key seen before, returns the first answer and stores nothing new.
-/// Returns the answer and whether it created the scan.
-pub async fn commit_scan(
-    state: &AppState,
-    vehicle_id: &str,
-    idempotency_key: Option<&str>,
-    staged: StagedScan,
-) -> Result<(UploadResponse, bool), CommitError> {
-    let limits = ScanLimits {
-        max_file_bytes: state.config.upload.max_bytes,
-        ..ScanLimits::default()
-    };
-    let path = staged.path.clone();
-    let decoded =
-        tokio::task::spawn_blocking(move || -> anyhow::Result<Result<Scan, IngestError>> {
-            let bytes = std::fs::read(&path)?;
-            Ok(decode_mcap(&bytes, &limits))
-        })
-        .await
-        .map_err(|e| CommitError::Internal(e.into()))
-        .and_then(|r| r.map_err(CommitError::Internal));
-    let scan = match decoded {
-        Ok(Ok(scan)) => scan,
-        Ok(Err(invalid)) => {
-            remove_quietly(&staged.path);
-            return Err(CommitError::Invalid(invalid));
-        }
-        Err(e) => {
-            remove_quietly(&staged.path);
-            return Err(e);
-        }
-    };
-    let result = async {
-        let scan_id = format!("scan_{}", random_text(20)?);
-        let blob_key = format!("scans/{scan_id}.mcap");
-        let new_scan = NewScan {
-            scan_id,
-            vehicle_id: vehicle_id.to_owned(),
-            idempotency_key: idempotency_key.map(str::to_owned),
-            blob_key: blob_key.clone(),
-            size_bytes: i64::try_from(staged.size_bytes)?,
-            sha256_hex: staged.sha256_hex.clone(),
-            lidar_frame: scan.lidar.frame_id.clone(),
-            points: i64::try_from(scan.lidar.len())?,
-            created_at_ms: now_ms(),
-            jobs: jobs_for(&scan)?,
-        };
-        // The blob first: a crash after it leaves an orphan file, never a row without its blob.
-        state.blobs.put_file(&blob_key, &staged.path).await?;
-        match state.store.insert_scan(&new_scan).await {
-            Ok(InsertScan::Created(response)) => {
-                state.metrics.record_upload(staged.size_bytes);
-                state.notifier.work_added();
-                Ok((response, true))
-            }
-            Ok(InsertScan::Existing { response, .. }) => {
-                state.blobs.delete(&blob_key).await?;
-                Ok((response, false))
-            }
-            Err(e) => {
-                if let Err(cleanup) = state.blobs.delete(&blob_key).await {
-                    tracing::warn!(
-                        error = format!("{cleanup:#}"),
-                        "could not remove the blob of a failed upload"
-                    );
-                }
-                Err(e)
-            }
-        }
-    }
-    .await;
-    remove_quietly(&staged.path);
-    result.map_err(CommitError::Internal)
-}
+use crate::auth::Principal;
+use crate::ids::random_text;
+use crate::service::access::require_role;
+use crate::service::scans::{StagedScan, commit_scan, remove_quietly};
+use crate::service::{ApiResult, AppError, AppState};
+use crate::storage::Role;
 
 /// Parses `Content-Digest: sha-256=:BASE64:` (RFC 9530); other algorithms are ignored.
 fn expected_sha256(headers: &HeaderMap) -> Result<Option<Vec<u8>>, AppError> {
@@ -164,7 +26,7 @@ fn expected_sha256(headers: &HeaderMap) -> Result<Option<Vec<u8>>, AppError> {
     };
     let text = value
         .to_str()
-        .map_err(|_| AppError::bad_request("bad_digest", "Content-Digest is not ASCII"))?;
+        .map_err(|_| AppError::new(ErrorCode::BadDigest, "Content-Digest is not ASCII"))?;
     for entry in text.split(',') {
         let Some((algorithm, encoded)) = entry.trim().split_once('=') else {
             continue;
@@ -176,14 +38,14 @@ fn expected_sha256(headers: &HeaderMap) -> Result<Option<Vec<u8>>, AppError> {
         let digest = base64::engine::general_purpose::STANDARD
             .decode(encoded)
             .map_err(|_| {
-                AppError::bad_request(
-                    "bad_digest",
+                AppError::new(
+                    ErrorCode::BadDigest,
                     "Content-Digest sha-256 must be base64 between colons: sha-256=:…:",
                 )
             })?;
         if digest.len() != 32 {
-            return Err(AppError::bad_request(
-                "bad_digest",
+            return Err(AppError::new(
+                ErrorCode::BadDigest,
                 "a SHA-256 digest has 32 bytes",
             ));
         }
@@ -231,8 +93,8 @@ async fn stage_body(state: &AppState, body: Body) -> ApiResult<StagedScan> {
     let outcome: ApiResult<()> = async {
         while let Some(chunk) = stream.next().await {
             let chunk = chunk.map_err(|e| {
-                AppError::bad_request(
-                    "upload_interrupted",
+                AppError::new(
+                    ErrorCode::UploadInterrupted,
                     format!(
                         "the upload was cut off ({e}); send it again with the same Idempotency-Key"
                     ),
@@ -243,8 +105,7 @@ async fn stage_body(state: &AppState, body: Body) -> ApiResult<StagedScan> {
                 // Nothing more is stored; read a little further so the client gets the answer.
                 drain_body_stream(&mut stream, REFUSED_DRAIN_BYTES).await;
                 return Err(AppError::new(
-                    StatusCode::PAYLOAD_TOO_LARGE,
-                    "scan_too_large",
+                    ErrorCode::ScanTooLarge,
                     format!("the scan exceeds the {limit}-byte limit; send one static scan"),
                 ));
             }
@@ -329,8 +190,8 @@ pub async fn post_scan(
         && hex_to_bytes(&staged.sha256_hex) != expected
     {
         remove_quietly(&staged.path);
-        return Err(AppError::bad_request(
-            "digest_mismatch",
+        return Err(AppError::new(
+            ErrorCode::DigestMismatch,
             "the body's SHA-256 does not match Content-Digest; the upload was damaged, send it again",
         ));
     }
@@ -383,8 +244,7 @@ async fn admit(
         "application/octet-stream" | "application/x-mcap"
     ) {
         return Err(AppError::new(
-            StatusCode::UNSUPPORTED_MEDIA_TYPE,
-            "unsupported_media_type",
+            ErrorCode::UnsupportedMediaType,
             format!(
                 "send the MCAP bytes as application/octet-stream or application/x-mcap, not '{content_type}'"
             ),
@@ -399,8 +259,8 @@ async fn admit(
                 .map(str::trim)
                 .filter(|k| !k.is_empty() && k.len() <= 200)
                 .ok_or_else(|| {
-                    AppError::bad_request(
-                        "bad_idempotency_key",
+                    AppError::new(
+                        ErrorCode::BadIdempotencyKey,
                         "Idempotency-Key must be 1–200 visible ASCII characters",
                     )
                 })?;
@@ -418,8 +278,7 @@ async fn admit(
         && length > state.config.upload.max_bytes
     {
         return Err(AppError::new(
-            StatusCode::PAYLOAD_TOO_LARGE,
-            "scan_too_large",
+            ErrorCode::ScanTooLarge,
             format!(
                 "the scan has {length} bytes; the limit is {}",
                 state.config.upload.max_bytes

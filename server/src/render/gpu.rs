@@ -407,26 +407,50 @@ impl ProjectionRenderer {
         gpu.check_size("camera image", scene.camera.width, scene.camera.height)?;
         let device = &gpu.device;
         let scope = device.push_error_scope(wgpu::ErrorFilter::Validation);
-
-        let vertices = device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
-            label: Some("mesh vertices"),
-            contents: bytemuck::cast_slice(&scene.mesh.vertices_m),
-            usage: wgpu::BufferUsages::VERTEX,
+        let mesh = MeshBuffers::upload(device, scene.mesh)?;
+        let frame = self.prepare_frame(gpu, scene, view);
+        let mut encoder = device.create_command_encoder(&wgpu::CommandEncoderDescriptor {
+            label: Some("projection"),
         });
-        let indices = device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
-            label: Some("mesh indices"),
-            contents: bytemuck::cast_slice(&scene.mesh.triangles),
-            usage: wgpu::BufferUsages::INDEX,
-        });
-        let num_indices =
-            u32::try_from(scene.mesh.triangles.len() * 3).map_err(|_| GpuError::Rejected {
-                stage: "mesh upload",
-                message: format!(
-                    "{} triangles exceed u32 indices",
-                    scene.mesh.triangles.len()
-                ),
-            })?;
+        self.draw_depth_map(&mut encoder, &frame, &mesh);
+        self.draw_projection(&mut encoder, &frame, &mesh, view);
+        let picture_readback = Readback::record(device, &mut encoder, &frame.picture, 4);
+        let depth_readback = Readback::record(device, &mut encoder, &frame.depth_map, 4);
+        gpu.queue.submit([encoder.finish()]);
+        if let Some(error) = futures::executor::block_on(scope.pop()) {
+            return Err(GpuError::Rejected {
+                stage: "projection render",
+                message: error.to_string(),
+            });
+        }
 
+        let picture_bytes = picture_readback.read(device, "picture")?;
+        let picture = RgbaImage::from_raw(view.width, view.height, picture_bytes).ok_or(
+            GpuError::Readback {
+                what: "picture",
+                message: "the readback has the wrong size".to_owned(),
+            },
+        )?;
+        let depth_bytes = depth_readback.read(device, "depth map")?;
+        let camera_depth_m = depth_bytes
+            .chunks_exact(4)
+            .map(|texel| f32::from_le_bytes([texel[0], texel[1], texel[2], texel[3]]))
+            .collect();
+        Ok(ProjectionPicture {
+            picture,
+            camera_depth_m,
+        })
+    }
+
+    /// The uniforms, the camera image, the render targets and their bind groups of one picture.
+    fn prepare_frame(
+        &self,
+        gpu: &GpuContext,
+        scene: &ProjectionScene<'_>,
+        view: &ProjectionView,
+    ) -> FrameResources {
+        let device = &gpu.device;
+        let [depth_width, depth_height] = scene.depth_map_size;
         let uniform_buffer = |label: &str, contents: &[u8]| {
             device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
                 label: Some(label),
@@ -479,7 +503,6 @@ impl ProjectionRenderer {
             DEPTH_MAP_FORMAT,
             true,
         );
-        let depth_map_buffer = depth_target(device, depth_width, depth_height);
         let picture = render_target(
             device,
             "picture",
@@ -488,7 +511,6 @@ impl ProjectionRenderer {
             PICTURE_FORMAT,
             false,
         );
-        let picture_depth_buffer = depth_target(device, view.width, view.height);
 
         let depth_bind_group = device.create_bind_group(&wgpu::BindGroupDescriptor {
             label: Some("camera depth"),
@@ -530,95 +552,138 @@ impl ProjectionRenderer {
                 },
             ],
         });
-
-        let mut encoder = device.create_command_encoder(&wgpu::CommandEncoderDescriptor {
-            label: Some("projection"),
-        });
-        {
-            let depth_buffer_view =
-                depth_map_buffer.create_view(&wgpu::TextureViewDescriptor::default());
-            let mut pass = encoder.begin_render_pass(&wgpu::RenderPassDescriptor {
-                label: Some("camera depth"),
-                color_attachments: &[Some(wgpu::RenderPassColorAttachment {
-                    view: &depth_map_view,
-                    depth_slice: None,
-                    resolve_target: None,
-                    ops: wgpu::Operations {
-                        load: wgpu::LoadOp::Clear(wgpu::Color {
-                            r: f64::from(EMPTY_DEPTH_M),
-                            g: 0.0,
-                            b: 0.0,
-                            a: 0.0,
-                        }),
-                        store: wgpu::StoreOp::Store,
-                    },
-                })],
-                depth_stencil_attachment: Some(clear_depth_attachment(&depth_buffer_view)),
-                timestamp_writes: None,
-                occlusion_query_set: None,
-                multiview_mask: None,
-            });
-            pass.set_pipeline(&self.depth_pipeline);
-            pass.set_bind_group(0, &depth_bind_group, &[]);
-            pass.set_vertex_buffer(0, vertices.slice(..));
-            pass.set_index_buffer(indices.slice(..), wgpu::IndexFormat::Uint32);
-            pass.draw_indexed(0..num_indices, 0, 0..1);
-        }
-        {
-            let picture_view = picture.create_view(&wgpu::TextureViewDescriptor::default());
-            let depth_buffer_view =
-                picture_depth_buffer.create_view(&wgpu::TextureViewDescriptor::default());
-            let [r, g, b, a] = view.background_color.map(f64::from);
-            let mut pass = encoder.begin_render_pass(&wgpu::RenderPassDescriptor {
-                label: Some("projection"),
-                color_attachments: &[Some(wgpu::RenderPassColorAttachment {
-                    view: &picture_view,
-                    depth_slice: None,
-                    resolve_target: None,
-                    ops: wgpu::Operations {
-                        load: wgpu::LoadOp::Clear(wgpu::Color { r, g, b, a }),
-                        store: wgpu::StoreOp::Store,
-                    },
-                })],
-                depth_stencil_attachment: Some(clear_depth_attachment(&depth_buffer_view)),
-                timestamp_writes: None,
-                occlusion_query_set: None,
-                multiview_mask: None,
-            });
-            pass.set_pipeline(&self.projection_pipeline);
-            pass.set_bind_group(0, &view_bind_group, &[]);
-            pass.set_bind_group(1, &projection_bind_group, &[]);
-            pass.set_vertex_buffer(0, vertices.slice(..));
-            pass.set_index_buffer(indices.slice(..), wgpu::IndexFormat::Uint32);
-            pass.draw_indexed(0..num_indices, 0, 0..1);
-        }
-        let picture_readback = Readback::record(device, &mut encoder, &picture, 4);
-        let depth_readback = Readback::record(device, &mut encoder, &depth_map, 4);
-        gpu.queue.submit([encoder.finish()]);
-        if let Some(error) = futures::executor::block_on(scope.pop()) {
-            return Err(GpuError::Rejected {
-                stage: "projection render",
-                message: error.to_string(),
-            });
-        }
-
-        let picture_bytes = picture_readback.read(device, "picture")?;
-        let picture = RgbaImage::from_raw(view.width, view.height, picture_bytes).ok_or(
-            GpuError::Readback {
-                what: "picture",
-                message: "the readback has the wrong size".to_owned(),
-            },
-        )?;
-        let depth_bytes = depth_readback.read(device, "depth map")?;
-        let camera_depth_m = depth_bytes
-            .chunks_exact(4)
-            .map(|texel| f32::from_le_bytes([texel[0], texel[1], texel[2], texel[3]]))
-            .collect();
-        Ok(ProjectionPicture {
+        FrameResources {
+            depth_map_buffer: depth_target(device, depth_width, depth_height),
+            picture_depth_buffer: depth_target(device, view.width, view.height),
+            depth_map_view,
+            depth_map,
             picture,
-            camera_depth_m,
+            depth_bind_group,
+            view_bind_group,
+            projection_bind_group,
+        }
+    }
+
+    /// The first pass: camera z of the nearest surface into the R32F depth map.
+    fn draw_depth_map(
+        &self,
+        encoder: &mut wgpu::CommandEncoder,
+        frame: &FrameResources,
+        mesh: &MeshBuffers,
+    ) {
+        let depth_buffer_view = frame
+            .depth_map_buffer
+            .create_view(&wgpu::TextureViewDescriptor::default());
+        let mut pass = encoder.begin_render_pass(&wgpu::RenderPassDescriptor {
+            label: Some("camera depth"),
+            color_attachments: &[Some(wgpu::RenderPassColorAttachment {
+                view: &frame.depth_map_view,
+                depth_slice: None,
+                resolve_target: None,
+                ops: wgpu::Operations {
+                    load: wgpu::LoadOp::Clear(wgpu::Color {
+                        r: f64::from(EMPTY_DEPTH_M),
+                        g: 0.0,
+                        b: 0.0,
+                        a: 0.0,
+                    }),
+                    store: wgpu::StoreOp::Store,
+                },
+            })],
+            depth_stencil_attachment: Some(clear_depth_attachment(&depth_buffer_view)),
+            timestamp_writes: None,
+            occlusion_query_set: None,
+            multiview_mask: None,
+        });
+        pass.set_pipeline(&self.depth_pipeline);
+        pass.set_bind_group(0, &frame.depth_bind_group, &[]);
+        mesh.draw(&mut pass);
+    }
+
+    /// The second pass: the image projected on the mesh, occluded by the depth map.
+    fn draw_projection(
+        &self,
+        encoder: &mut wgpu::CommandEncoder,
+        frame: &FrameResources,
+        mesh: &MeshBuffers,
+        view: &ProjectionView,
+    ) {
+        let picture_view = frame
+            .picture
+            .create_view(&wgpu::TextureViewDescriptor::default());
+        let depth_buffer_view = frame
+            .picture_depth_buffer
+            .create_view(&wgpu::TextureViewDescriptor::default());
+        let [r, g, b, a] = view.background_color.map(f64::from);
+        let mut pass = encoder.begin_render_pass(&wgpu::RenderPassDescriptor {
+            label: Some("projection"),
+            color_attachments: &[Some(wgpu::RenderPassColorAttachment {
+                view: &picture_view,
+                depth_slice: None,
+                resolve_target: None,
+                ops: wgpu::Operations {
+                    load: wgpu::LoadOp::Clear(wgpu::Color { r, g, b, a }),
+                    store: wgpu::StoreOp::Store,
+                },
+            })],
+            depth_stencil_attachment: Some(clear_depth_attachment(&depth_buffer_view)),
+            timestamp_writes: None,
+            occlusion_query_set: None,
+            multiview_mask: None,
+        });
+        pass.set_pipeline(&self.projection_pipeline);
+        pass.set_bind_group(0, &frame.view_bind_group, &[]);
+        pass.set_bind_group(1, &frame.projection_bind_group, &[]);
+        mesh.draw(&mut pass);
+    }
+}
+
+/// A mesh on the GPU.
+struct MeshBuffers {
+    vertices: wgpu::Buffer,
+    indices: wgpu::Buffer,
+    num_indices: u32,
+}
+
+impl MeshBuffers {
+    fn upload(device: &wgpu::Device, mesh: &SurfaceMesh) -> Result<Self, GpuError> {
+        let num_indices =
+            u32::try_from(mesh.triangles.len() * 3).map_err(|_| GpuError::Rejected {
+                stage: "mesh upload",
+                message: format!("{} triangles exceed u32 indices", mesh.triangles.len()),
+            })?;
+        Ok(Self {
+            vertices: device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
+                label: Some("mesh vertices"),
+                contents: bytemuck::cast_slice(&mesh.vertices_m),
+                usage: wgpu::BufferUsages::VERTEX,
+            }),
+            indices: device.create_buffer_init(&wgpu::util::BufferInitDescriptor {
+                label: Some("mesh indices"),
+                contents: bytemuck::cast_slice(&mesh.triangles),
+                usage: wgpu::BufferUsages::INDEX,
+            }),
+            num_indices,
         })
     }
+
+    fn draw(&self, pass: &mut wgpu::RenderPass<'_>) {
+        pass.set_vertex_buffer(0, self.vertices.slice(..));
+        pass.set_index_buffer(self.indices.slice(..), wgpu::IndexFormat::Uint32);
+        pass.draw_indexed(0..self.num_indices, 0, 0..1);
+    }
+}
+
+/// What one picture renders into and binds.
+struct FrameResources {
+    depth_map: wgpu::Texture,
+    depth_map_view: wgpu::TextureView,
+    depth_map_buffer: wgpu::Texture,
+    picture: wgpu::Texture,
+    picture_depth_buffer: wgpu::Texture,
+    depth_bind_group: wgpu::BindGroup,
+    view_bind_group: wgpu::BindGroup,
+    projection_bind_group: wgpu::BindGroup,
 }
 
 fn extent(width: u32, height: u32) -> wgpu::Extent3d {

@@ -693,9 +693,9 @@ fn job_from_row(row: &AnyRow) -> anyhow::Result<JobRecord> {
         error: column(row, "error")?,
         created_at_ms: column(row, "created_at")?,
         updated_at_ms: column(row, "updated_at")?,
-        camera_model_json: column(row, "camera_model_json")?,
-        initial_pose_json: column(row, "initial_pose_json")?,
-        frames_json: column(row, "frames_json")?,
+        camera_model: json_column(row, "camera_model_json", &job_id)?,
+        initial_pose: json_column(row, "initial_pose_json", &job_id)?,
+        frames: json_column(row, "frames_json", &job_id)?,
         image_blob_key: column(row, "image_blob_key")?,
         mesh,
         claimed_by: column(row, "claimed_by")?,
@@ -706,6 +706,16 @@ fn job_from_row(row: &AnyRow) -> anyhow::Result<JobRecord> {
         history: Vec::new(),
         job_id,
     })
+}
+
+/// A JSON column of job `job_id`, parsed.
+fn json_column<T: serde::de::DeserializeOwned>(
+    row: &AnyRow,
+    name: &str,
+    job_id: &str,
+) -> anyhow::Result<T> {
+    let text: String = column(row, name)?;
+    serde_json::from_str(&text).with_context(|| format!("parsing '{name}' of job {job_id}"))
 }
 
 fn change_from_row(row: &AnyRow) -> anyhow::Result<StatusChange> {

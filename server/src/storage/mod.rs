@@ -18,7 +18,7 @@
 //! Every method that needs the current time takes `now_ms`, so callers (and tests) own the clock.
 
 mod jobs;
-mod notify;
+mod listen;
 mod refinements;
 mod scans;
 mod sessions;
@@ -34,12 +34,15 @@ use sqlx::any::{AnyPoolOptions, AnyRow};
 use sqlx::migrate::Migrator;
 use sqlx::{Any, AnyPool, Executor as _, Row as _, Transaction};
 use tokio::sync::{OwnedSemaphorePermit, Semaphore};
+use xrcal_shared::camera::CameraModel;
+use xrcal_shared::pose::PoseMatrix;
 use xrcal_shared::protocol::{
-    JobResult, JobStatus, JobView, MeshCounts, StatusChange, UploadResponse,
+    Anchor, Edit, JobResult, JobStatus, JobView, MeshCounts, Proposal, StatusChange, UploadResponse,
 };
 
 pub use jobs::{Cursor, MAX_PAGE};
-pub use notify::{JobEvents, Notification};
+pub use listen::{JobEvents, Notification};
+pub use work::{UnknownWork, Work};
 
 /// The migrations, embedded at compile time. Adding a migration file needs a rebuild of this
 /// crate (`touch` this file) because cargo does not watch the folders.
@@ -305,7 +308,7 @@ pub struct TokenRecord {
 }
 
 /// An upload to store, with one job per camera.
-#[derive(Debug, Clone, PartialEq, Eq)]
+#[derive(Debug, Clone, PartialEq)]
 pub struct NewScan {
     /// The new scan's id.
     pub scan_id: String,
@@ -327,21 +330,40 @@ pub struct NewScan {
     pub created_at_ms: i64,
     /// One per camera.
     pub jobs: Vec<NewJob>,
+    /// Attempts allowed for meshing it (`XRCAL_WORK_MAX_ATTEMPTS`).
+    pub mesh_max_attempts: i32,
 }
 
 /// A job made by an upload.
-#[derive(Debug, Clone, PartialEq, Eq)]
+#[derive(Debug, Clone, PartialEq)]
 pub struct NewJob {
     /// The new job's id.
     pub job_id: String,
     /// The camera's `frame_id`.
     pub camera: String,
-    /// The camera intrinsics, JSON.
-    pub camera_model_json: String,
-    /// The vehicle's `camera_from_lidar` guess, JSON.
-    pub initial_pose_json: String,
-    /// Frame names and other per-camera facts, JSON.
-    pub frames_json: String,
+    /// The camera intrinsics.
+    pub camera_model: CameraModel,
+    /// The vehicle's `camera_from_lidar` guess.
+    pub initial_pose: PoseMatrix,
+    /// Frame names and topics.
+    pub frames: JobFrames,
+}
+
+/// Where a job's data came from in its scan: frame names (for exports) and topics.
+#[derive(Debug, Clone, PartialEq, Eq, Default, Serialize, Deserialize)]
+pub struct JobFrames {
+    /// The lidar's `frame_id`.
+    #[serde(default)]
+    pub lidar_frame: String,
+    /// The camera's `frame_id` (the job's camera name).
+    #[serde(default)]
+    pub camera_frame: String,
+    /// The point cloud's topic.
+    #[serde(default)]
+    pub lidar_topic: String,
+    /// The image's topic.
+    #[serde(default)]
+    pub image_topic: String,
 }
 
 /// What [`Store::insert_scan`] did.
@@ -403,12 +425,12 @@ pub struct JobRecord {
     pub created_at_ms: i64,
     /// Last transition.
     pub updated_at_ms: i64,
-    /// The camera intrinsics, JSON.
-    pub camera_model_json: String,
-    /// The vehicle's `camera_from_lidar` guess, JSON.
-    pub initial_pose_json: String,
-    /// Frame names, JSON.
-    pub frames_json: String,
+    /// The camera intrinsics.
+    pub camera_model: CameraModel,
+    /// The vehicle's `camera_from_lidar` guess.
+    pub initial_pose: PoseMatrix,
+    /// Frame names and topics.
+    pub frames: JobFrames,
     /// The decoded camera image in the blob store, once meshed.
     pub image_blob_key: Option<String>,
     /// Mesh size, once meshed.
@@ -515,8 +537,21 @@ impl RefinementState {
     }
 }
 
+/// What a refinement starts from: the session's pose and anchors when it was asked for.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RefineRequest {
+    /// The pose to refine.
+    pub start: PoseMatrix,
+    /// The person's anchors (a prior the result must respect).
+    pub anchors: Vec<Anchor>,
+    /// The pose the person aligned by hand before pinning the anchors (absent in requests
+    /// queued before it was recorded).
+    #[serde(default)]
+    pub hand_aligned: Option<PoseMatrix>,
+}
+
 /// A stored refinement request.
-#[derive(Debug, Clone, PartialEq, Eq)]
+#[derive(Debug, Clone, PartialEq)]
 pub struct RefinementRecord {
     /// Its id (`ref_…`).
     pub refine_id: String,
@@ -526,10 +561,10 @@ pub struct RefinementRecord {
     pub token_id: String,
     /// Where it is.
     pub state: RefinementState,
-    /// The start pose and anchors (JSON).
-    pub request_json: String,
-    /// The `Proposal` (JSON) once done.
-    pub proposal_json: Option<String>,
+    /// The start pose and anchors.
+    pub request: RefineRequest,
+    /// The proposal, once done.
+    pub proposal: Option<Proposal>,
     /// Why it failed.
     pub error: Option<String>,
     /// When it was asked for (ms).
@@ -538,22 +573,14 @@ pub struct RefinementRecord {
     pub finished_at_ms: Option<i64>,
 }
 
-/// Work kind: meshing a scan (subject: its `scan_id`).
-pub const KIND_MESH: &str = "mesh";
-/// Work kind: refining a session's pose (subject: the `refine_id`).
-pub const KIND_REFINE: &str = "refine";
-
 /// A claimed item of background work.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct WorkItem {
     /// Identifies it for heartbeat, complete and fail.
     pub id: i64,
-    /// What to do (e.g. `mesh`).
-    pub kind: String,
-    /// What to do it to (e.g. a scan id).
-    pub subject: String,
-    /// Extra parameters, JSON.
-    pub payload: String,
+    /// What to do; an item of a kind this build does not know (written by a newer replica)
+    /// cannot be run.
+    pub work: Result<Work, UnknownWork>,
     /// Claims so far, this one included.
     pub attempts: i32,
     /// Claims allowed.
@@ -641,10 +668,10 @@ pub enum ClaimOutcome {
 }
 
 /// A session's durable edit log.
-#[derive(Debug, Clone, PartialEq, Eq, Default)]
+#[derive(Debug, Clone, PartialEq, Default)]
 pub struct SessionLog {
-    /// `(seq, edit_json)`, ordered by `seq` (1, 2, 3, …).
-    pub edits: Vec<(u64, String)>,
+    /// `(seq, edit)`, ordered by `seq` (1, 2, 3, …).
+    pub edits: Vec<(u64, Edit)>,
 }
 
 /// What [`Store::append_edit`] did.
@@ -732,17 +759,18 @@ fn prepare_sqlite_url(url: &str) -> anyhow::Result<String> {
     })
 }
 
-/// The URL with any password replaced, for messages.
-fn redact_url(url: &str) -> String {
-    let Some((scheme, rest)) = url.split_once("://") else {
-        return url.to_owned();
-    };
-    let Some((userinfo, host)) = rest.split_once('@') else {
-        return url.to_owned();
-    };
-    match userinfo.split_once(':') {
-        Some((user, _password)) => format!("{scheme}://{user}:***@{host}"),
-        None => url.to_owned(),
+/// The URL with any password replaced, for messages and logs. The last `@` ends the user
+/// information, so a password that holds an `@` is hidden whole.
+pub fn redact_url(url: &str) -> String {
+    match (url.find("://"), url.rfind('@')) {
+        (Some(scheme_end), Some(at)) if at > scheme_end => {
+            let credentials = &url[scheme_end + 3..at];
+            match credentials.split_once(':') {
+                Some((user, _)) => format!("{}{user}:***{}", &url[..scheme_end + 3], &url[at..]),
+                None => url.to_owned(),
+            }
+        }
+        _ => url.to_owned(),
     }
 }
 
@@ -818,6 +846,10 @@ mod tests {
         );
         assert_eq!(redact_url("postgres://u@h/db"), "postgres://u@h/db");
         assert_eq!(redact_url("sqlite://x.db"), "sqlite://x.db");
+        assert_eq!(
+            redact_url("postgres://u:p@ss@h/db"),
+            "postgres://u:***@h/db"
+        );
     }
 
     #[test]

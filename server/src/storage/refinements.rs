@@ -3,7 +3,15 @@
 
 use anyhow::Context as _;
 
-use super::{KIND_REFINE, RefinementRecord, RefinementState, Store, column};
+use xrcal_shared::protocol::Proposal;
+
+use super::{RefineRequest, RefinementRecord, RefinementState, Store, Work, column};
+
+/// Attempts for one refinement (it is cheap to ask again).
+const REFINE_MAX_ATTEMPTS: i32 = 3;
+
+/// Refinement runs ahead of meshing: a person is waiting for it.
+const REFINE_PRIORITY: i32 = 10;
 
 impl Store {
     /// Records a refinement request of `job_id` by `token_id` and queues its work item, in one
@@ -13,10 +21,10 @@ impl Store {
         refine_id: &str,
         job_id: &str,
         token_id: &str,
-        request_json: &str,
-        max_attempts: i32,
+        request: &RefineRequest,
         now_ms: i64,
     ) -> anyhow::Result<()> {
+        let request_json = serde_json::to_string(request).context("serialising a request")?;
         let (_write_gate, mut tx) = self.begin_write().await?;
         sqlx::query(
             "INSERT INTO refinements (refine_id, job_id, token_id, state, request_json, created_at) \
@@ -25,22 +33,16 @@ impl Store {
         .bind(refine_id)
         .bind(job_id)
         .bind(token_id)
-        .bind(request_json)
+        .bind(&request_json)
         .bind(now_ms)
         .execute(&mut *tx)
         .await
         .with_context(|| format!("recording refinement {refine_id} of job {job_id}"))?;
-        // Refinement runs ahead of meshing: a person is waiting for it.
-        self.insert_work(
-            &mut tx,
-            KIND_REFINE,
-            refine_id,
-            "{}",
-            10,
-            max_attempts,
-            now_ms,
-        )
-        .await?;
+        let work = Work::Refine {
+            refine_id: refine_id.to_owned(),
+        };
+        self.insert_work(&mut tx, &work, REFINE_PRIORITY, REFINE_MAX_ATTEMPTS, now_ms)
+            .await?;
         tx.commit()
             .await
             .with_context(|| format!("committing refinement {refine_id}"))?;
@@ -83,17 +85,21 @@ impl Store {
         row.as_ref().map(refinement_from_row).transpose()
     }
 
-    /// Stores the outcome of a queued refinement (`Ok(proposal_json)` or `Err(message)`) and
+    /// Stores the outcome of a queued refinement (`Ok(proposal)` or `Err(message)`) and
     /// announces a change of its job. `false` when it was finished already (a worker that lost
     /// its lease and finished late).
     pub async fn finish_refinement(
         &self,
         refine_id: &str,
-        outcome: Result<&str, &str>,
+        outcome: Result<&Proposal, &str>,
         now_ms: i64,
     ) -> anyhow::Result<bool> {
         let (state, proposal, error) = match outcome {
-            Ok(proposal) => (RefinementState::Done, Some(proposal), None),
+            Ok(proposal) => (
+                RefinementState::Done,
+                Some(serde_json::to_string(proposal).context("serialising a proposal")?),
+                None,
+            ),
             Err(message) => (RefinementState::Failed, None, Some(message)),
         };
         let (_write_gate, mut tx) = self.begin_write().await?;
@@ -122,14 +128,21 @@ impl Store {
 
 fn refinement_from_row(row: &sqlx::any::AnyRow) -> anyhow::Result<RefinementRecord> {
     let state: String = column(row, "state")?;
+    let refine_id: String = column(row, "refine_id")?;
+    let request_json: String = column(row, "request_json")?;
+    let proposal_json: Option<String> = column(row, "proposal_json")?;
     Ok(RefinementRecord {
-        refine_id: column(row, "refine_id")?,
+        request: serde_json::from_str(&request_json)
+            .with_context(|| format!("parsing the request of refinement {refine_id}"))?,
+        proposal: proposal_json
+            .map(|json| serde_json::from_str(&json))
+            .transpose()
+            .with_context(|| format!("parsing the proposal of refinement {refine_id}"))?,
+        refine_id,
         job_id: column(row, "job_id")?,
         token_id: column(row, "token_id")?,
         state: RefinementState::parse(&state)
             .with_context(|| format!("unknown refinement state '{state}'"))?,
-        request_json: column(row, "request_json")?,
-        proposal_json: column(row, "proposal_json")?,
         error: column(row, "error")?,
         created_at_ms: column(row, "created_at")?,
         finished_at_ms: column(row, "finished_at")?,

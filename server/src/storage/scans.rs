@@ -4,12 +4,12 @@ use anyhow::Context as _;
 use xrcal_shared::protocol::{JobStatus, UploadResponse, UploadedJob};
 
 use super::{
-    InsertScan, NewScan, NewToken, Role, ScanRecord, Store, TokenRecord, column,
+    InsertScan, NewScan, NewToken, Role, ScanRecord, Store, TokenRecord, Work, column,
     is_unique_violation,
 };
 
-/// Attempts allowed for meshing a scan.
-const MESH_MAX_ATTEMPTS: i32 = 5;
+/// Meshing queues behind refinements (nobody is waiting on it yet).
+const MESH_PRIORITY: i32 = 0;
 
 impl Store {
     /// Stores a token. Fails when the id or the hash exists.
@@ -107,6 +107,11 @@ impl Store {
         }
 
         for job in &s.jobs {
+            let camera_model_json =
+                serde_json::to_string(&job.camera_model).context("serialising a camera")?;
+            let initial_pose_json =
+                serde_json::to_string(&job.initial_pose).context("serialising a pose")?;
+            let frames_json = serde_json::to_string(&job.frames).context("serialising frames")?;
             sqlx::query(
                 "INSERT INTO jobs (job_id, scan_id, vehicle_id, camera, status, created_at, \
                  updated_at, camera_model_json, initial_pose_json, frames_json) \
@@ -118,9 +123,9 @@ impl Store {
             .bind(&job.camera)
             .bind(JobStatus::Received.as_str())
             .bind(s.created_at_ms)
-            .bind(&job.camera_model_json)
-            .bind(&job.initial_pose_json)
-            .bind(&job.frames_json)
+            .bind(&camera_model_json)
+            .bind(&initial_pose_json)
+            .bind(&frames_json)
             .execute(&mut *tx)
             .await
             .with_context(|| format!("storing job {} of scan {}", job.job_id, s.scan_id))?;
@@ -133,13 +138,14 @@ impl Store {
             )
             .await?;
         }
+        let work = Work::MeshScan {
+            scan_id: s.scan_id.clone(),
+        };
         self.insert_work(
             &mut tx,
-            super::KIND_MESH,
-            &s.scan_id,
-            "{}",
-            0,
-            MESH_MAX_ATTEMPTS,
+            &work,
+            MESH_PRIORITY,
+            s.mesh_max_attempts,
             s.created_at_ms,
         )
         .await?;

@@ -1,8 +1,15 @@
 //! The durable edit logs of calibration sessions.
 
 use anyhow::Context as _;
+use xrcal_shared::protocol::Edit;
 
 use super::{AppendEdit, SessionLog, Store, column, to_i64, u64_column};
+
+/// An edit as the log stores it. Resends are recognised by this text, so it must be the same
+/// for the same edit every time (serde writes fields in declaration order).
+fn edit_text(edit: &Edit) -> anyhow::Result<String> {
+    serde_json::to_string(edit).context("serialising an edit")
+}
 
 impl Store {
     /// Every stored edit of the job's session, by `seq` (empty before the first edit).
@@ -15,14 +22,19 @@ impl Store {
                 .with_context(|| format!("reading the session of job {job_id}"))?;
         let edits = rows
             .iter()
-            .map(|row| Ok((u64_column(row, "seq")?, column(row, "edit_json")?)))
+            .map(|row| {
+                let seq = u64_column(row, "seq")?;
+                let text: String = column(row, "edit_json")?;
+                let edit = serde_json::from_str(&text)
+                    .with_context(|| format!("parsing edit {seq} of job {job_id}"))?;
+                Ok((seq, edit))
+            })
             .collect::<anyhow::Result<Vec<_>>>()?;
         Ok(SessionLog { edits })
     }
 
-    /// Stores edit `seq` of the job's session with the session's state after it
-    /// (`snapshot_json`), atomically and durably (committed before this returns). Checked in
-    /// this order, nothing written unless `Appended`:
+    /// Stores edit `seq` of the job's session, atomically and durably (committed before this
+    /// returns). Checked in this order, nothing written unless `Appended`:
     /// 1. the caller (`token_id`) must hold a live claim on the job at `now_ms`, else `NotHolder`
     ///    (also for an unknown job);
     /// 2. `seq <= last_seq`: a resend of the stored edit is `Duplicate`, a different edit under
@@ -33,10 +45,10 @@ impl Store {
         job_id: &str,
         token_id: &str,
         seq: u64,
-        edit_json: &str,
-        snapshot_json: &str,
+        edit: &Edit,
         now_ms: i64,
     ) -> anyhow::Result<AppendEdit> {
+        let edit_json = edit_text(edit)?;
         let seq_i64 = to_i64(seq, "edit seq")?;
         let (_write_gate, mut tx) = self.begin_write().await?;
         // The job row is locked first (PostgreSQL), which also serialises appends to one
@@ -55,7 +67,7 @@ impl Store {
             .with_context(|| format!("negative last_seq in the session of job {job_id}"))?;
         if seq <= last_seq {
             let stored = stored_edit(&mut *tx, job_id, seq_i64).await?;
-            return Ok(if stored.as_deref() == Some(edit_json) {
+            return Ok(if stored.as_deref() == Some(edit_json.as_str()) {
                 AppendEdit::Duplicate
             } else {
                 AppendEdit::Conflict { last_seq }
@@ -72,21 +84,19 @@ impl Store {
         )
         .bind(job_id)
         .bind(seq_i64)
-        .bind(edit_json)
+        .bind(&edit_json)
         .bind(token_id)
         .bind(now_ms)
         .execute(&mut *tx)
         .await
         .with_context(|| format!("storing edit {seq} of job {job_id}"))?;
         sqlx::query(
-            "INSERT INTO sessions (job_id, last_seq, snapshot_json, updated_at) \
-             VALUES ($1, $2, $3, $4) \
+            "INSERT INTO sessions (job_id, last_seq, updated_at) VALUES ($1, $2, $3) \
              ON CONFLICT (job_id) DO UPDATE SET last_seq = excluded.last_seq, \
-             snapshot_json = excluded.snapshot_json, updated_at = excluded.updated_at",
+             updated_at = excluded.updated_at",
         )
         .bind(job_id)
         .bind(seq_i64)
-        .bind(snapshot_json)
         .bind(now_ms)
         .execute(&mut *tx)
         .await
@@ -97,33 +107,16 @@ impl Store {
         Ok(AppendEdit::Appended)
     }
 
-    /// Whether `edit_json` is what the session stored under `seq`: a resend of an edit that is
+    /// Whether `edit` is what the session stored under `seq`: a resend of an edit that is
     /// durable already. `false` when another edit holds that seq, or none does yet.
     pub async fn is_stored_edit(
         &self,
         job_id: &str,
         seq: u64,
-        edit_json: &str,
+        edit: &Edit,
     ) -> anyhow::Result<bool> {
         let stored = stored_edit(&self.pool, job_id, to_i64(seq, "edit seq")?).await?;
-        Ok(stored.as_deref() == Some(edit_json))
-    }
-
-    /// The session state after its last edit: `(last_seq, snapshot_json)`, or `None` before
-    /// the first edit.
-    pub async fn session_snapshot(&self, job_id: &str) -> anyhow::Result<Option<(u64, String)>> {
-        let row = sqlx::query("SELECT last_seq, snapshot_json FROM sessions WHERE job_id = $1")
-            .bind(job_id)
-            .fetch_optional(&self.pool)
-            .await
-            .with_context(|| format!("reading the session state of job {job_id}"))?;
-        row.map(|row| {
-            Ok((
-                u64_column(&row, "last_seq")?,
-                column(&row, "snapshot_json")?,
-            ))
-        })
-        .transpose()
+        Ok(stored == Some(edit_text(edit)?))
     }
 }
 

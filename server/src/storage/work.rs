@@ -10,6 +10,72 @@ use sqlx::{AnyConnection, AssertSqlSafe};
 
 use super::{Backend, Store, WorkFailure, WorkItem, WorkState, column};
 
+/// What a work item does. Each kind is stored as its `kind` name, the `subject` it works on,
+/// and its own parameters as the JSON `payload` (none so far).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum Work {
+    /// Mesh a scan once for all its cameras and store each camera's image.
+    MeshScan {
+        /// The scan.
+        scan_id: String,
+    },
+    /// Refine a session's pose (the request is the refinement's row).
+    Refine {
+        /// The refinement request.
+        refine_id: String,
+    },
+}
+
+/// A stored work item of a kind this build does not know.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("unknown work kind '{kind}' (subject '{subject}')")]
+pub struct UnknownWork {
+    /// The stored kind.
+    pub kind: String,
+    /// The stored subject.
+    pub subject: String,
+}
+
+impl Work {
+    const MESH_SCAN: &str = "mesh";
+    const REFINE: &str = "refine";
+
+    /// The kind's name in the queue.
+    pub fn kind(&self) -> &'static str {
+        match self {
+            Work::MeshScan { .. } => Self::MESH_SCAN,
+            Work::Refine { .. } => Self::REFINE,
+        }
+    }
+
+    /// What it works on (a scan id, a refinement id).
+    pub fn subject(&self) -> &str {
+        match self {
+            Work::MeshScan { scan_id } => scan_id,
+            Work::Refine { refine_id } => refine_id,
+        }
+    }
+
+    /// Its parameters beyond the subject, JSON.
+    fn payload_json(&self) -> &'static str {
+        match self {
+            Work::MeshScan { .. } | Work::Refine { .. } => "{}",
+        }
+    }
+
+    /// Reads a stored item back.
+    fn from_columns(kind: &str, subject: String, _payload: &str) -> Result<Work, UnknownWork> {
+        match kind {
+            Self::MESH_SCAN => Ok(Work::MeshScan { scan_id: subject }),
+            Self::REFINE => Ok(Work::Refine { refine_id: subject }),
+            _ => Err(UnknownWork {
+                kind: kind.to_owned(),
+                subject,
+            }),
+        }
+    }
+}
+
 impl Store {
     /// Claims the next runnable item for `worker_id` (unique per worker process) until
     /// `now_ms + lease_ms`: a queued item whose `run_after` has come, or a running item whose
@@ -47,11 +113,11 @@ impl Store {
         };
         let attempts: i64 = column(&row, "attempts")?;
         let max_attempts: i64 = column(&row, "max_attempts")?;
+        let kind: String = column(&row, "kind")?;
+        let payload: String = column(&row, "payload")?;
         Ok(Some(WorkItem {
             id: column(&row, "id")?,
-            kind: column(&row, "kind")?,
-            subject: column(&row, "subject")?,
-            payload: column(&row, "payload")?,
+            work: Work::from_columns(&kind, column(&row, "subject")?, &payload),
             attempts: i32::try_from(attempts).context("attempts out of range")?,
             max_attempts: i32::try_from(max_attempts).context("max_attempts out of range")?,
         }))
@@ -137,40 +203,27 @@ impl Store {
     /// Queues an item, runnable at once, and wakes the workers. Returns its id.
     pub async fn enqueue_work(
         &self,
-        kind: &str,
-        subject: &str,
-        payload: &str,
+        work: &Work,
         priority: i32,
         max_attempts: i32,
         now_ms: i64,
     ) -> anyhow::Result<i64> {
         let (_write_gate, mut tx) = self.begin_write().await?;
         let id = self
-            .insert_work(
-                &mut tx,
-                kind,
-                subject,
-                payload,
-                priority,
-                max_attempts,
-                now_ms,
-            )
+            .insert_work(&mut tx, work, priority, max_attempts, now_ms)
             .await?;
         tx.commit()
             .await
-            .with_context(|| format!("committing {kind} work for {subject}"))?;
+            .with_context(|| format!("committing {} work for {}", work.kind(), work.subject()))?;
         Ok(id)
     }
 
     /// Inserts a queued item, runnable at once, in the caller's transaction, and wakes the
     /// workers when it commits. Returns its id.
-    #[allow(clippy::too_many_arguments)] // the columns of one row
     pub(super) async fn insert_work(
         &self,
         conn: &mut AnyConnection,
-        kind: &str,
-        subject: &str,
-        payload: &str,
+        work: &Work,
         priority: i32,
         max_attempts: i32,
         now_ms: i64,
@@ -180,15 +233,15 @@ impl Store {
              run_after, created_at, updated_at) \
              VALUES ($1, $2, $3, $4, 'queued', 0, $5, $6, $6, $6) RETURNING id",
         )
-        .bind(kind)
-        .bind(subject)
-        .bind(payload)
+        .bind(work.kind())
+        .bind(work.subject())
+        .bind(work.payload_json())
         .bind(i64::from(priority))
         .bind(i64::from(max_attempts))
         .bind(now_ms)
         .fetch_one(&mut *conn)
         .await
-        .with_context(|| format!("queueing {kind} work for {subject}"))?;
+        .with_context(|| format!("queueing {} work for {}", work.kind(), work.subject()))?;
         self.notify_work(conn).await?;
         Ok(id)
     }

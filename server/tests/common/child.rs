@@ -322,7 +322,7 @@ pub async fn token(
         role,
         vehicle.map(str::to_owned),
         Some(name.to_owned()),
-        xrcal_server::http::now_ms(),
+        xrcal_server::clock::now_ms(),
     )
     .await?
     .secret)

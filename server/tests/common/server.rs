@@ -8,9 +8,11 @@ use futures::{SinkExt, StreamExt};
 use serde_json::Value;
 use tokio_tungstenite::tungstenite::Message;
 use tokio_tungstenite::tungstenite::client::IntoClientRequest;
+use xrcal_server::clock::now_ms;
 use xrcal_server::config::ServiceConfig;
-use xrcal_server::http::{AppState, app, now_ms};
+use xrcal_server::http::app;
 use xrcal_server::mcap_write::{ChunkCompression, write_mcap};
+use xrcal_server::service::AppState;
 use xrcal_server::storage::Role;
 use xrcal_shared::synth::{LidarPreset, SynthOptions, synthesize};
 
@@ -40,7 +42,7 @@ impl TestServer {
     pub async fn start(db: &TestDb, tweak: impl FnOnce(&mut ServiceConfig)) -> Self {
         let blobs_dir = super::temp_dir(&format!(
             "blobs-{}",
-            xrcal_server::auth::random_text(8).unwrap()
+            xrcal_server::ids::random_text(8).unwrap()
         ));
         let mut config = ServiceConfig::from_env(
             Some("127.0.0.1:0".parse().unwrap()),
@@ -54,7 +56,7 @@ impl TestServer {
         tweak(&mut config);
         let state = xrcal_server::cli::serve::build_state(config).await.unwrap();
         state.notifier.spawn_database_listener(state.store.clone());
-        xrcal_server::jobs::spawn_workers(&state);
+        xrcal_server::worker::spawn_workers(&state);
         let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
         let base = format!("http://{}", listener.local_addr().unwrap());
         let router = app(state.clone());

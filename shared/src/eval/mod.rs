@@ -1,4 +1,4 @@
-//! The accuracy study's pure parts (MISSION.md, "Evaluation (§4)"): the error of an extrinsic
+//! The accuracy study's pure parts (the paper's evaluation, §4): the error of an extrinsic
 //! against the truth, perturbed starts, a simulated operator that pins anchors, and summary
 //! statistics. The driver that reads scans and runs the anchor solver and the refinement is
 //! `xrcal eval` in the server.

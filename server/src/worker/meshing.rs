@@ -1,4 +1,4 @@
-//! The meshing job: decode the stored scan, mesh the lidar sweep once for all its cameras, store
+//! Meshing work: decode the stored scan, mesh the lidar sweep once for all its cameras, store
 //! the GLB and each camera's image, and mark the jobs ready.
 
 use xrcal_shared::mesh::{MeshingParams, build_mesh, write_glb};
@@ -6,15 +6,16 @@ use xrcal_shared::protocol::{JobStatus, MeshCounts};
 use xrcal_shared::scan::ScanLimits;
 use xrcal_shared::scan::encode::encode_png;
 
-use super::{WorkError, notify_scan_jobs};
-use crate::http::assets::{image_key, mesh_key};
-use crate::http::{AppState, now_ms};
+use super::WorkError;
+use crate::blobs::keys;
+use crate::clock::now_ms;
 use crate::ingest::decode_mcap;
-use crate::storage::WorkItem;
+use crate::service::AppState;
+use crate::service::scans::stored_scan_bytes;
 
-/// Meshes the scan `item.subject`.
-pub async fn run(state: &AppState, item: &WorkItem) -> Result<(), WorkError> {
-    let scan_id = item.subject.clone();
+/// Meshes the scan `scan_id`.
+pub async fn run(state: &AppState, scan_id: &str) -> Result<(), WorkError> {
+    let scan_id = scan_id.to_owned();
     let transient = WorkError::Transient;
     state
         .store
@@ -27,24 +28,8 @@ pub async fn run(state: &AppState, item: &WorkItem) -> Result<(), WorkError> {
         )
         .await
         .map_err(transient)?;
-    notify_scan_jobs(state, &scan_id).await;
-    let scan = state
-        .store
-        .get_scan(&scan_id)
-        .await
-        .map_err(transient)?
-        .ok_or_else(|| WorkError::Permanent(anyhow::anyhow!("scan {scan_id} has no row")))?;
-    let bytes = state
-        .blobs
-        .get(&scan.blob_key)
-        .await
-        .map_err(transient)?
-        .ok_or_else(|| {
-            WorkError::Permanent(anyhow::anyhow!(
-                "the blob {} of scan {scan_id} is missing",
-                scan.blob_key
-            ))
-        })?;
+    state.announce_scan_jobs(&scan_id).await;
+    let bytes = stored_scan_bytes(state, &scan_id).await?;
     let delay = state.config.queue.fault_mesh_delay;
     if !delay.is_zero() {
         tokio::time::sleep(delay).await;
@@ -69,7 +54,7 @@ pub async fn run(state: &AppState, item: &WorkItem) -> Result<(), WorkError> {
     let (counts, glb, images) = computed.map_err(WorkError::Permanent)?;
     state
         .blobs
-        .put_bytes(&mesh_key(&scan_id), glb)
+        .put_bytes(&keys::mesh(&scan_id), glb)
         .await
         .map_err(transient)?;
     let jobs = state
@@ -80,7 +65,7 @@ pub async fn run(state: &AppState, item: &WorkItem) -> Result<(), WorkError> {
     let mut image_keys = Vec::new();
     for (camera, png) in images {
         if let Some(job) = jobs.iter().find(|j| j.camera == camera) {
-            let key = image_key(&job.job_id);
+            let key = keys::image(&job.job_id);
             state.blobs.put_bytes(&key, png).await.map_err(transient)?;
             image_keys.push((job.job_id.clone(), key));
         }
@@ -90,7 +75,7 @@ pub async fn run(state: &AppState, item: &WorkItem) -> Result<(), WorkError> {
         .finish_meshing(&scan_id, counts, &image_keys, now_ms())
         .await
         .map_err(transient)?;
-    notify_scan_jobs(state, &scan_id).await;
+    state.announce_scan_jobs(&scan_id).await;
     tracing::info!(
         vertices = counts.vertices,
         triangles = counts.triangles,

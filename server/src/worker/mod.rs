@@ -1,16 +1,16 @@
 //! Background work: workers claim items from the durable queue with a lease, keep it alive with
 //! a heartbeat, and retry failures with exponential backoff. A worker that dies loses its lease
-//! and another takes the item over.
+//! and another takes the item over. Each kind of [`Work`] has its module.
 
 use std::time::Duration;
 
-use crate::http::{AppState, millis, now_ms};
-use crate::storage::{WorkFailure, WorkItem};
+use crate::clock::{millis, now_ms};
+use crate::service::AppState;
+use crate::service::scans::StoredScanError;
+use crate::storage::{Work, WorkFailure, WorkItem};
 
-pub mod mesh;
-pub mod refine;
-
-pub use crate::storage::{KIND_MESH, KIND_REFINE};
+pub mod meshing;
+pub mod refinement;
 
 /// Longest sleep between queue checks when nothing wakes the worker (a missed notification
 /// costs at most this).
@@ -23,6 +23,15 @@ pub enum WorkError {
     Transient(anyhow::Error),
     /// Will never succeed (the scan cannot be meshed).
     Permanent(anyhow::Error),
+}
+
+impl From<StoredScanError> for WorkError {
+    fn from(e: StoredScanError) -> Self {
+        match e {
+            StoredScanError::Missing(message) => WorkError::Permanent(anyhow::anyhow!(message)),
+            StoredScanError::Unavailable(e) => WorkError::Transient(e),
+        }
+    }
 }
 
 /// Starts `state.config.queue.workers` worker tasks.
@@ -106,14 +115,16 @@ async fn run_item(state: &AppState, worker_id: &str, item: WorkItem) {
         }
         return;
     }
-    let span = tracing::info_span!("work", id = item.id, kind = %item.kind, subject = %item.subject, attempt = item.attempts);
+    let (kind, subject) = match &item.work {
+        Ok(work) => (work.kind(), work.subject()),
+        Err(unknown) => (unknown.kind.as_str(), unknown.subject.as_str()),
+    };
+    let span = tracing::info_span!("work", id = item.id, kind = %kind, subject = %subject, attempt = item.attempts);
     let _entered = span.enter();
-    let outcome = match item.kind.as_str() {
-        KIND_MESH => mesh::run(state, &item).await,
-        KIND_REFINE => refine::run(state, &item).await,
-        other => Err(WorkError::Permanent(anyhow::anyhow!(
-            "unknown work kind '{other}'"
-        ))),
+    let outcome = match &item.work {
+        Ok(Work::MeshScan { scan_id }) => meshing::run(state, scan_id).await,
+        Ok(Work::Refine { refine_id }) => refinement::run(state, refine_id).await,
+        Err(unknown) => Err(WorkError::Permanent(anyhow::anyhow!("{unknown}"))),
     };
     heartbeat.abort();
     match outcome {
@@ -158,27 +169,16 @@ async fn run_item(state: &AppState, worker_id: &str, item: WorkItem) {
 /// The last attempt of `item` failed: record it where people look (the jobs of a scan that
 /// cannot be meshed; the session that asked for a refinement).
 async fn gave_up(state: &AppState, item: &WorkItem, message: &str) {
-    match item.kind.as_str() {
-        KIND_MESH => {
-            if let Err(e) = state
-                .store
-                .fail_scan_jobs(&item.subject, message, now_ms())
-                .await
-            {
+    match &item.work {
+        Ok(Work::MeshScan { scan_id }) => {
+            if let Err(e) = state.store.fail_scan_jobs(scan_id, message, now_ms()).await {
                 tracing::warn!(error = format!("{e:#}"), "marking jobs failed failed");
             }
-            notify_scan_jobs(state, &item.subject).await;
+            state.announce_scan_jobs(scan_id).await;
         }
-        KIND_REFINE => refine::fail(state, &item.subject, message).await,
-        _ => {}
-    }
-}
-
-/// Wakes long-polls on every job of a scan.
-pub(crate) async fn notify_scan_jobs(state: &AppState, scan_id: &str) {
-    if let Ok(jobs) = state.store.jobs_for_scan(scan_id).await {
-        for job in jobs {
-            state.notifier.job_changed(&job.job_id);
+        Ok(Work::Refine { refine_id }) => {
+            crate::service::refinements::record_failure(state, refine_id, message).await;
         }
+        Err(_) => {}
     }
 }

@@ -1,0 +1,248 @@
+//! Calibration sessions: the state rebuilt from the durable edit log, and each client frame
+//! checked, stored and answered. The WebSocket itself is the HTTP layer's; this module decides
+//! what each frame does and what goes back.
+
+use std::time::Instant;
+
+use xrcal_shared::protocol::{ClientFrame, Edit, ErrorBody, ErrorCode, ServerFrame, SessionModel};
+
+use super::claims::check_holder;
+use super::{ApiResult, AppState};
+use crate::auth::Principal;
+use crate::clock::{millis, now_ms};
+use crate::storage::{AppendEdit, JobRecord};
+
+/// What a client is told when its claim is gone.
+const CLAIM_LOST: &str = "the claim was lost; claim the job again";
+
+/// Rebuilds a session's state from its durable edit log.
+pub async fn load_model(state: &AppState, job: &JobRecord) -> anyhow::Result<SessionModel> {
+    let mut model = SessionModel::new(job.initial_pose);
+    for (seq, edit) in state.store.load_session(&job.job_id).await?.edits {
+        // The log holds only edits that were valid when written, so this cannot fail.
+        model
+            .apply(seq, &edit)
+            .map_err(|e| anyhow::anyhow!("replaying edit {seq}: {e}"))?;
+    }
+    Ok(model)
+}
+
+/// The session as stored, for a connection whose copy went stale because another connection
+/// of the same holder (a second device) wrote to it.
+async fn reload_model(state: &AppState, job_id: &str) -> anyhow::Result<SessionModel> {
+    let job = state
+        .store
+        .get_job(job_id)
+        .await?
+        .ok_or_else(|| anyhow::anyhow!("job {job_id} vanished"))?;
+    load_model(state, &job).await
+}
+
+/// An error frame.
+pub fn error_frame(code: ErrorCode, message: impl Into<String>) -> ServerFrame {
+    ServerFrame::Error(ErrorBody {
+        code,
+        message: message.into(),
+    })
+}
+
+/// What to send back for one client frame, and whether the connection ends after it.
+#[derive(Debug, Default)]
+pub struct Reply {
+    /// In order.
+    pub frames: Vec<ServerFrame>,
+    /// Close after sending (the client must resynchronise or claim again).
+    pub close: bool,
+}
+
+impl Reply {
+    fn send(frame: ServerFrame) -> Self {
+        Self {
+            frames: vec![frame],
+            close: false,
+        }
+    }
+
+    /// An error frame, then (to resynchronise the client) the state when `model` is given.
+    fn refuse(code: ErrorCode, message: impl Into<String>, model: Option<&SessionModel>) -> Self {
+        let mut frames = vec![error_frame(code, message)];
+        frames.extend(model.map(|m| ServerFrame::State(m.snapshot())));
+        Self {
+            frames,
+            close: false,
+        }
+    }
+
+    fn and_close(mut self) -> Self {
+        self.close = true;
+        self
+    }
+}
+
+/// One connection's view of a session: its copy of the state and its claim renewals.
+#[derive(Debug)]
+pub struct SessionEditor {
+    state: AppState,
+    principal: Principal,
+    job_id: String,
+    model: SessionModel,
+    last_renewal: Instant,
+}
+
+impl SessionEditor {
+    /// Opens the session of `job` for `principal`, who must hold its live claim.
+    pub async fn open(state: AppState, principal: Principal, job: &JobRecord) -> ApiResult<Self> {
+        check_holder(job, &principal, now_ms())?;
+        let model = load_model(&state, job).await?;
+        Ok(Self {
+            state,
+            principal,
+            job_id: job.job_id.clone(),
+            model,
+            last_renewal: Instant::now(),
+        })
+    }
+
+    /// The job.
+    pub fn job_id(&self) -> &str {
+        &self.job_id
+    }
+
+    /// The state frame sent on connect.
+    pub fn state_frame(&self) -> ServerFrame {
+        ServerFrame::State(self.model.snapshot())
+    }
+
+    /// The answer to a binary frame.
+    pub fn binary_frame() -> Reply {
+        Reply::refuse(ErrorCode::BadFrame, "send edits as JSON text frames", None)
+    }
+
+    /// Handles one text frame: parses it, checks its `seq` and the edit, stores it durably,
+    /// and answers `ack` (plus the state after `undo`/`redo`), or an error frame.
+    pub async fn receive(&mut self, text: &str) -> anyhow::Result<Reply> {
+        let frame: ClientFrame = match serde_json::from_str(text) {
+            Ok(frame) => frame,
+            Err(e) => {
+                let message = format!("not an edit frame {{\"seq\", \"edit\"}}: {e}");
+                return Ok(Reply::refuse(ErrorCode::BadFrame, message, None));
+            }
+        };
+        let expected = self.model.last_seq() + 1;
+        if frame.seq < expected {
+            return self.resent(&frame).await;
+        }
+        if frame.seq > expected {
+            let message = format!(
+                "expected seq {expected}, got {}; resend from {expected}",
+                frame.seq
+            );
+            return Ok(Reply::refuse(ErrorCode::SeqGap, message, Some(&self.model)));
+        }
+        if let Err(e) = self.model.check(&frame.edit) {
+            let message = format!("edit {} refused: {e}; it used no seq", frame.seq);
+            return Ok(Reply::refuse(
+                ErrorCode::BadEdit,
+                message,
+                Some(&self.model),
+            ));
+        }
+        if let Some(refused) = self.append(&frame).await? {
+            return Ok(refused);
+        }
+        let mut reply = Reply::send(ServerFrame::Ack(frame.seq));
+        if matches!(frame.edit, Edit::Undo {} | Edit::Redo {}) {
+            // The client cannot undo by itself after a reload (a snapshot has no history).
+            reply.frames.push(self.state_frame());
+        }
+        if !self.renew_claim_now_and_then().await? {
+            // The edit is durable and acknowledged; the connection ends after it.
+            reply
+                .frames
+                .push(error_frame(ErrorCode::NotHolder, CLAIM_LOST));
+            reply.close = true;
+        }
+        Ok(reply)
+    }
+
+    /// A frame under a number the session holds: a resend after a reconnect is acknowledged
+    /// again; another edit there means another connection wrote it.
+    async fn resent(&mut self, frame: &ClientFrame) -> anyhow::Result<Reply> {
+        if self
+            .state
+            .store
+            .is_stored_edit(&self.job_id, frame.seq, &frame.edit)
+            .await?
+        {
+            return Ok(Reply::send(ServerFrame::Ack(frame.seq)));
+        }
+        self.model = reload_model(&self.state, &self.job_id).await?;
+        let message = conflict_message(frame.seq, self.model.last_seq());
+        Ok(Reply::refuse(ErrorCode::SeqConflict, message, Some(&self.model)).and_close())
+    }
+
+    /// Stores the checked edit and applies it; `Some` refusal when the store says no.
+    async fn append(&mut self, frame: &ClientFrame) -> anyhow::Result<Option<Reply>> {
+        let mut next = self.model.clone();
+        next.apply(frame.seq, &frame.edit)?;
+        let outcome = self
+            .state
+            .store
+            .append_edit(
+                &self.job_id,
+                &self.principal.token_id,
+                frame.seq,
+                &frame.edit,
+                now_ms(),
+            )
+            .await?;
+        Ok(match outcome {
+            AppendEdit::Appended => {
+                self.model = next;
+                None
+            }
+            AppendEdit::Duplicate => None,
+            AppendEdit::Gap { expected } => {
+                // Another connection of the same holder wrote meanwhile: resynchronise.
+                self.model = reload_model(&self.state, &self.job_id).await?;
+                let message = format!("expected seq {expected}");
+                Some(Reply::refuse(ErrorCode::SeqGap, message, Some(&self.model)))
+            }
+            AppendEdit::Conflict { last_seq } => {
+                // Frames already on the way follow the refused one's numbering: close, so the
+                // client renumbers all of them after the state (docs/api.md).
+                self.model = reload_model(&self.state, &self.job_id).await?;
+                let message = conflict_message(frame.seq, last_seq);
+                Some(Reply::refuse(ErrorCode::SeqConflict, message, Some(&self.model)).and_close())
+            }
+            AppendEdit::NotHolder => {
+                Some(Reply::refuse(ErrorCode::NotHolder, CLAIM_LOST, None).and_close())
+            }
+        })
+    }
+
+    /// Edits renew the claim, at most every quarter lease. False when the claim is gone.
+    async fn renew_claim_now_and_then(&mut self) -> anyhow::Result<bool> {
+        let lease_ms = millis(self.state.config.session.claim_lease);
+        if millis(self.last_renewal.elapsed()) <= lease_ms / 4 {
+            return Ok(true);
+        }
+        let renewed = self
+            .state
+            .store
+            .renew_claim(&self.job_id, &self.principal.token_id, now_ms(), lease_ms)
+            .await?;
+        if renewed {
+            self.last_renewal = Instant::now();
+        }
+        Ok(renewed)
+    }
+}
+
+fn conflict_message(seq: u64, last_seq: u64) -> String {
+    format!(
+        "seq {seq} holds another edit (written by another connection of this claim); \
+         renumber your unacknowledged edits from {} and send them again",
+        last_seq + 1
+    )
+}
