@@ -8,8 +8,8 @@
 //! - [`app`] (the state desktop and XR share, loading, the scene, the panel's actions, the
 //!   desktop loop), [`xr`] (WebXR), [`net`] (HTTP, API paths, the edit stream's WebSocket),
 //!   [`browser`] (clock, timer): `wasm32` only;
-//! - `exports/`: what the pages call ([`start`], [`Client`], [`xr_supported`], [`self_test`]),
-//!   and this file's [`client_version`].
+//! - `exports/`: what the pages call ([`start`], [`Client`], [`xr_supported`], [`self_test`],
+//!   [`client_version`]).
 
 pub mod input;
 pub mod render;
@@ -28,12 +28,4 @@ pub mod net;
 pub mod xr;
 
 #[cfg(target_arch = "wasm32")]
-pub use exports::{Client, self_test, start, xr_supported};
-
-use wasm_bindgen::prelude::wasm_bindgen;
-
-/// The client's version, from Cargo.
-#[wasm_bindgen]
-pub fn client_version() -> String {
-    env!("CARGO_PKG_VERSION").to_owned()
-}
+pub use exports::{Client, client_version, self_test, start, xr_supported};

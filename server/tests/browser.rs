@@ -127,7 +127,29 @@ fn run_browser(scenario: &str, demo: &Demo) -> Value {
         "the {scenario} browser scenario failed ({status}); see its output above and the server's log:\n{}",
         demo.server.stderr_tail()
     );
-    serde_json::from_str(&std::fs::read_to_string(&report_path).unwrap()).unwrap()
+    let report: Value =
+        serde_json::from_str(&std::fs::read_to_string(&report_path).unwrap()).unwrap();
+    print_timeline(scenario, &report);
+    report
+}
+
+/// Where the scenario's time went (its `timeline`: each step's end in seconds).
+fn print_timeline(scenario: &str, report: &Value) {
+    let Some(steps) = report["timeline"].as_array() else {
+        return;
+    };
+    let mut previous = 0.0;
+    let mut line = format!("{scenario} timeline:");
+    for step in steps {
+        let at = step["at_s"].as_f64().unwrap_or(previous);
+        line.push_str(&format!(
+            " {} +{:.1} s;",
+            step["step"].as_str().unwrap_or("?"),
+            at - previous
+        ));
+        previous = at;
+    }
+    eprintln!("{line}");
 }
 
 fn pose_of(value: &Value) -> RigidTransform {

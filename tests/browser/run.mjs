@@ -31,6 +31,12 @@ const CHROMIUM_ARGS = [
 const log = (...args) => console.error(`[${scenario}]`, ...args);
 const sleep = (ms) => new Promise((resolve) => setTimeout(resolve, ms));
 
+/** Where the scenario's time goes: each step's end, in seconds from the start (the report's
+ * `timeline`, printed by the Rust test). */
+const started = Date.now();
+const timeline = [];
+const mark = (step) => timeline.push({ step, at_s: (Date.now() - started) / 1000 });
+
 async function launch({ xr }) {
   const profile = mkdtempSync(join(tmpdir(), 'xrcal-chromium-'));
   const context = await chromium.launchPersistentContext(profile, {
@@ -179,6 +185,7 @@ async function desktop() {
   const { context, page } = await launch({ xr: false });
   const report = { steps: [] };
   const start = await signInAndOpen(page);
+  mark('signed in, job open');
   report.mesh = start.mesh;
   report.initial = start.camera_from_lidar;
   const canvas = page.locator('#view');
@@ -195,16 +202,19 @@ async function desktop() {
   for (let i = 1; i <= 10; i++) await page.mouse.move(640 + 6 * i, 400 + 2 * i);
   await page.mouse.up({ button: 'right' });
   report.after_drag = (await saved(page)).camera_from_lidar;
+  mark('keys and a drag saved');
 
   // Refine with the panel's button: the server's proposal appears in the panel; Accept makes it
   // the pose.
   await page.click('#buttons button[data-action=refine]');
   const proposed = await waitFor(page, (s) => s.proposal !== null, 'the refinement proposal', 120000);
   report.proposal = proposed.proposal;
+  mark('refinement proposed');
   await page.waitForFunction(() => document.getElementById('proposal').textContent.startsWith('refinement'), null, { timeout: 30000 });
   report.proposal_text = await page.textContent('#proposal');
   await page.click('#buttons button[data-action=accept]');
   report.after_accept = (await saved(page)).camera_from_lidar;
+  mark('proposal accepted');
   await canvas.focus();
 
   // Click the surface to pin an anchor; the view looks where the camera does, so the middle
@@ -220,6 +230,8 @@ async function desktop() {
   report.anchor_click = anchored;
   const withAnchor = await saved(page);
   report.anchor = withAnchor.anchors[0];
+  mark('XR anchor pinned');
+  mark('anchor pinned');
 
   // Move on with the anchor: translate-drag (Shift + right), nudges; the solver keeps the pin.
   await page.keyboard.down('Shift');
@@ -231,6 +243,7 @@ async function desktop() {
   for (const key of ['a', 'r', 'j', 'w']) await page.keyboard.press(key);
   const moved = await saved(page);
   report.residuals_after_moves = moved.residuals_px;
+  mark('moves with the anchor');
 
   // Cut the WebSocket in the middle of a drag: the edits keep coming, are kept and resent.
   await page.mouse.move(600, 300);
@@ -242,6 +255,7 @@ async function desktop() {
   const reconnected = await waitFor(page, (s) => s.connections >= 2 && s.status === 'saved' && s.unacknowledged === 0, 'the reconnect');
   report.connections = reconnected.connections;
   report.after_cut = reconnected.camera_from_lidar;
+  mark('reconnected after the cut');
 
   // Undo the last step and redo it (the server answers both with its state).
   await page.keyboard.press('Control+z');
@@ -250,6 +264,7 @@ async function desktop() {
   const redone = await saved(page);
   report.undo_changed_pose = JSON.stringify(undone.camera_from_lidar) !== JSON.stringify(reconnected.camera_from_lidar);
   report.redo_restored_pose = JSON.stringify(redone.camera_from_lidar) === JSON.stringify(reconnected.camera_from_lidar);
+  mark('undo and redo');
 
   // A second device (here a second tab, with its own WebSocket) opens the job from the demo's
   // link: it resumes the session's state. It turns the camera while the first still numbers
@@ -271,6 +286,7 @@ async function desktop() {
   const afterConflict = await waitFor(page, (s) => s.connections > connectionsBefore && s.status === 'saved' && s.unacknowledged === 0, 'the renumbered edit saved');
   report.second_device.first_after = afterConflict.camera_from_lidar;
   report.second_device.first_error = afterConflict.last_error;
+  mark('second device');
 
   // The claim is lost (released through the API here, as a lease that ran out would be): the next
   // edit is refused (not_holder) and the connection closed; the client claims the job again when
@@ -282,9 +298,12 @@ async function desktop() {
   const reclaimed = await waitFor(page, (s) => s.connections > connectionsBeforeLoss && s.status === 'saved' && s.unacknowledged === 0, 'the edit saved after claiming again');
   report.claim_lost.pose = reclaimed.camera_from_lidar;
   report.claim_lost.error = reclaimed.last_error;
+  mark('claim lost and taken again');
 
   await page.screenshot({ path: join(out, 'desktop-anchor.png') });
   report.frame_cost = await frameCost(page);
+  mark('XR frame cost');
+  mark('frame cost');
 
   // The frame cost while the pose changes every frame (a slow right-drag), then the classic
   // overlay (V): the image as a flat panel with the points projected into it.
@@ -294,11 +313,13 @@ async function desktop() {
   for (let i = 1; i <= 60; i++) { await page.mouse.move(500 + i, 500); await sleep(20); }
   await page.mouse.up({ button: 'right' });
   report.frame_cost_moving = { ...(await saved(page)).frames, animation_frames: await draggingTrace.stop() };
+  mark('frame cost while dragging');
   const drawCallsBefore = (await state(page)).frames.draw_calls_per_view;
   await page.keyboard.press('v');
   await frameCost(page, 5);
   report.overlay_draw_calls = (await state(page)).frames.draw_calls_per_view - drawCallsBefore;
   report.overlay_checkbox = await page.isChecked('[data-layer=overlay]');
+  mark('classic overlay');
   await page.screenshot({ path: join(out, 'desktop-overlay.png') });
   await page.keyboard.press('v');
 
@@ -309,6 +330,7 @@ async function desktop() {
   await page.click('#buttons button[data-action=submit]');
   await page.waitForFunction(() => document.getElementById('error').textContent.startsWith('submitted'), null, { timeout: 30000 });
   report.submitted = true;
+  mark('submitted');
   await context.close();
   return report;
 }
@@ -326,11 +348,13 @@ async function xr() {
   const { context, page } = await launch({ xr: true });
   const report = {};
   const start = await signInAndOpen(page);
+  mark('signed in, job open');
   report.initial = start.camera_from_lidar;
   await page.waitForSelector('#enter-vr:not([hidden])', { timeout: 30000 });
   await page.click('#enter-vr');
   const inXr = await waitFor(page, (s) => s.in_xr && s.xr && s.xr.frames > 20, 'XR frames', 60000);
   report.views_per_frame = inXr.xr.views_last_frame;
+  mark('in XR');
   await page.screenshot({ path: join(out, 'xr-both-eyes.png') });
 
   const device = (f) => page.evaluate(f);
@@ -358,6 +382,7 @@ async function xr() {
   const afterGrab = await saved(page);
   report.grab = { before: beforeGrab.camera_from_lidar, after: afterGrab.camera_from_lidar, hand_moved_floor_m: [0.1, 0, 0] };
   report.floor_from_lidar = afterGrab.xr.floor_from_lidar;
+  mark('grab');
 
   // Precision mode (A), the same hand motion: a tenth of it.
   await button('a-button', 1); await frames(2); await button('a-button', 0); await frames(2);
@@ -369,6 +394,7 @@ async function xr() {
   await button('squeeze', 0); await frames(3);
   const afterPrecise = await saved(page);
   report.precise_grab = { before: afterGrab.camera_from_lidar, after: afterPrecise.camera_from_lidar, hand_moved_floor_m: [0.1, 0, 0] };
+  mark('precise grab');
   await button('a-button', 1); await frames(2); await button('a-button', 0); await frames(2);
 
   // The right thumbstick pushed right turns the camera about its own vertical axis.
@@ -376,6 +402,7 @@ async function xr() {
   const beforeStick = await saved(page);
   await stickAxes('right', 0.8, 0); await frames(8); await stickAxes('right', 0, 0); await frames(2);
   report.stick = { before: beforeStick.camera_from_lidar, after: (await saved(page)).camera_from_lidar };
+  mark('thumbstick');
 
   // The trigger on the surface ahead (slightly down, where the camera looks) pins an anchor.
   let anchored = false;
@@ -409,6 +436,7 @@ async function xr() {
   await button('squeeze', 0); await frames(2);
   const anchorMoved = await saved(page);
   report.anchor_after_move = anchorMoved.anchors[0];
+  mark('XR anchor moved');
 
   // Keep moving the hand (and turning it) while the anchor holds; cut the WebSocket mid-drag.
   await setRight(grip); await frames(2);
@@ -427,6 +455,7 @@ async function xr() {
   report.connections = afterCut.connections;
   report.residuals_after_moves = afterCut.residuals_px;
   report.frame_cost_moving = { ...afterCut.frames, animation_frames: dragFrames };
+  mark('XR cut and drag');
   report.frame_cost = await frameCost(page);
   await page.screenshot({ path: join(out, 'xr-anchor.png') });
 
@@ -434,6 +463,7 @@ async function xr() {
   const scaleBefore = (await state(page)).xr.world_scale;
   await stickAxes('left', 0, -0.8); await frames(6); await stickAxes('left', 0, 0); await frames(2);
   report.stick_world_scale = { before: scaleBefore, after: (await state(page)).xr.world_scale };
+  mark('world scale');
 
   // Submit by pointing the right controller at the panel's Submit button and pulling the trigger.
   const target = afterCut.xr.buttons.find((b) => b.action === 'submit');
@@ -471,6 +501,8 @@ const scenarios = { desktop, xr, selftest };
 try {
   if (!scenarios[scenario]) throw new Error(`no scenario ${scenario}; one of ${Object.keys(scenarios)}`);
   const report = await scenarios[scenario]();
+  mark('done');
+  report.timeline = timeline;
   writeFileSync(join(out, `${scenario}.json`), JSON.stringify(report, null, 1));
   log('done');
 } catch (error) {

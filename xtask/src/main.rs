@@ -1,7 +1,8 @@
 //! Developer commands, as a Rust program so they work the same everywhere:
 //!
-//! - `cargo xtask test`: installs what is missing, then fmt check, clippy (native and wasm32),
-//!   every test, and the web build.
+//! - `cargo xtask test`: installs what is missing, then the fmt check, the layer check, the web
+//!   build and the test build, each with clippy as the compiler of the workspace's crates
+//!   (wasm32 and native: see [`ClippyAsCompiler`]), and every test.
 //! - `cargo xtask build-web`: builds the wasm client into `web/pkg/`.
 //! - `cargo xtask run`: builds everything and runs `xrcal serve --demo`.
 //! - `cargo xtask setup`: only the installation step of `test`.
@@ -28,7 +29,7 @@ fn main() -> anyhow::Result<()> {
             setup_apt()?;
             setup_npm(&root)
         }
-        Some("build-web") => build_web(&root, true),
+        Some("build-web") => build_web(&root, None),
         Some("test") => test(&root, &args[1..]),
         Some("run") => run_demo(&root, &args[1..]),
         Some("check-layers") => layers::check(&root),
@@ -218,23 +219,64 @@ fn wasm_bindgen_binary() -> PathBuf {
     }
 }
 
-fn build_web(root: &Path, release: bool) -> anyhow::Result<()> {
+/// Clippy as the compiler of the workspace's own crates (`RUSTC_WORKSPACE_WRAPPER`), so one real
+/// build both lints them and produces what the tests run: the dependencies compile once, not
+/// once for `cargo clippy` (metadata only) and again for `cargo test`. Lints are errors.
+#[derive(Debug)]
+struct ClippyAsCompiler {
+    driver: PathBuf,
+}
+
+impl ClippyAsCompiler {
+    /// Clippy's driver of the active toolchain, installing the component when missing.
+    fn find() -> anyhow::Result<Self> {
+        let which = |name: &str| {
+            output_of(Command::new("rustup").args(["which", name]))
+                .map(|path| PathBuf::from(path.trim()))
+                .filter(|path| path.exists())
+        };
+        if which("clippy-driver").is_none() {
+            run(Command::new("rustup").args(["component", "add", "clippy"]))?;
+        }
+        let driver = which("clippy-driver").context("clippy-driver is not installed")?;
+        Ok(Self { driver })
+    }
+
+    fn apply<'a>(&self, cmd: &'a mut Command) -> &'a mut Command {
+        // `cargo clippy -- -D warnings` passes the same, joined this way, to the driver.
+        cmd.env("RUSTC_WORKSPACE_WRAPPER", &self.driver).env(
+            "CLIPPY_ARGS",
+            "-D__CLIPPY_HACKERY__warnings__CLIPPY_HACKERY__",
+        )
+    }
+}
+
+/// Builds the wasm client (profile `web`) into `web/pkg/`; with `lints`, clippy checks the
+/// client and `shared` for wasm32 in the same build.
+fn build_web(root: &Path, lints: Option<&ClippyAsCompiler>) -> anyhow::Result<()> {
     setup()?;
-    step("build-web: wasm client");
-    let target_dir = target_dir(root).join("wasm");
+    step(if lints.is_some() {
+        "build-web: wasm client, with clippy"
+    } else {
+        "build-web: wasm client"
+    });
     let mut build = cargo();
-    build
-        .args(["build", "-p", "xrcal-client", "--target", WASM_TARGET])
-        .arg("--target-dir")
-        .arg(&target_dir);
-    if release {
-        build.arg("--release");
+    build.args([
+        "build",
+        "-p",
+        "xrcal-client",
+        "--target",
+        WASM_TARGET,
+        "--profile",
+        WEB_PROFILE,
+    ]);
+    if let Some(lints) = lints {
+        lints.apply(&mut build);
     }
     run(&mut build)?;
-    let profile = if release { "release" } else { "debug" };
-    let wasm = target_dir
+    let wasm = target_dir(root)
         .join(WASM_TARGET)
-        .join(profile)
+        .join(WEB_PROFILE)
         .join("xrcal_client.wasm");
     let out_dir = root.join("web").join("pkg");
     std::fs::create_dir_all(&out_dir)?;
@@ -246,47 +288,29 @@ fn build_web(root: &Path, release: bool) -> anyhow::Result<()> {
     Ok(())
 }
 
+/// The Cargo profile of the browser client (`[profile.web]` in Cargo.toml).
+const WEB_PROFILE: &str = "web";
+
 fn test(root: &Path, extra: &[String]) -> anyhow::Result<()> {
     let started = std::time::Instant::now();
     setup()?;
     setup_apt()?;
     setup_npm(root)?;
+    let lints = ClippyAsCompiler::find()?;
     step("fmt");
     run(cargo().args(["fmt", "--all", "--check"]))?;
     step("layers");
     layers::check(root)?;
-    step("clippy (native)");
-    run(cargo().args([
-        "clippy",
-        "--workspace",
-        "--all-targets",
-        "--",
-        "-D",
-        "warnings",
-    ]))?;
-    step("clippy (wasm32)");
-    run(cargo().args([
-        "clippy",
-        "-p",
-        "xrcal-shared",
-        "-p",
-        "xrcal-client",
-        "--target",
-        WASM_TARGET,
-        "--target-dir",
-        &target_dir(root).join("wasm").to_string_lossy(),
-        "--",
-        "-D",
-        "warnings",
-    ]))?;
-    build_web(root, true)?;
-    // Built apart from running, so the step times show compile and test time separately.
-    step("tests: build");
-    run(cargo()
-        .args(["test", "--workspace", "--no-run"])
-        .args(extra))?;
+    build_web(root, Some(&lints))?;
+    // Built apart from running, so the step times show compile and test time separately; every
+    // target (benches and examples too) is built, and linted, as `cargo clippy --all-targets`
+    // would.
+    step("tests: build, with clippy");
+    run(lints.apply(cargo().args(["test", "--workspace", "--all-targets", "--no-run"])))?;
     step("tests: run");
-    run(cargo().args(["test", "--workspace"]).args(extra))?;
+    run(lints
+        .apply(cargo().args(["test", "--workspace"]))
+        .args(extra))?;
     print_step_times(std::time::Instant::now());
     eprintln!(
         "\nall checks passed in {:.0} s",
@@ -296,7 +320,7 @@ fn test(root: &Path, extra: &[String]) -> anyhow::Result<()> {
 }
 
 fn run_demo(root: &Path, extra: &[String]) -> anyhow::Result<()> {
-    build_web(root, true)?;
+    build_web(root, None)?;
     step("build xrcal");
     run(cargo().args(["build", "--release", "-p", "xrcal-server"]))?;
     let xrcal = target_dir(root).join("release").join("xrcal");
