@@ -18,4 +18,5 @@ pub mod notify;
 pub mod render;
 pub mod service;
 pub mod storage;
+pub mod threads;
 pub mod worker;

@@ -21,6 +21,7 @@ pub const SERVER_LAYERS: &[&[&str]] = &[
         "export",
         "metrics",
         "render",
+        "threads",
     ],
     // Durable state.
     &["storage", "blobs"],

@@ -1,5 +1,7 @@
 //! `xrcal refine FILE.mcap --camera NAME [--initial POSE.json] [--json]`: automatic refinement
-//! from the scan's `/tf_static` guess or from a given pose (and its anchors).
+//! from the scan's `/tf_static` guess or from a given pose (and its anchors); `--rig`: every
+//! camera of the scan together, from the scan's guesses (`xrcal_shared::refine::refine_joint_on`, the
+//! views prepared on every core).
 
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -8,18 +10,25 @@ use serde::Deserialize;
 use serde_json::json;
 use xrcal_shared::pose::RigidTransform;
 use xrcal_shared::protocol::Anchor;
-use xrcal_shared::refine::{RefineInput, RefineOptions, RefineOutcome, refine};
+use xrcal_shared::refine::{
+    JointOutcome, JointView, RefineInput, RefineOptions, RefineOutcome, refine, refine_joint_on,
+};
 use xrcal_shared::scan::{CameraFrame, Scan};
 
 use super::{Failure, print_json, read_scan};
+use crate::threads::Threads;
 
 #[derive(Debug, clap::Args)]
 pub(crate) struct RefineArgs {
     /// The scan file.
     file: PathBuf,
     /// The camera to refine (the `frame_id` of its `CameraInfo`).
-    #[arg(long)]
-    camera: String,
+    #[arg(long, required_unless_present = "rig", conflicts_with = "rig")]
+    camera: Option<String>,
+    /// Refine every camera of the scan together, from the scan's guesses: which moved (the
+    /// lidar, one camera, each on its own), and each camera's pose.
+    #[arg(long, conflicts_with = "initial")]
+    rig: bool,
     /// Start from this pose instead of the scan's guess: `{"camera_from_lidar": [[…4×4…]]}`,
     /// optionally with `"anchors": [{"id", "point_in_lidar": [x, y, z], "pixel": [u, v]}, …]`.
     #[arg(long)]
@@ -41,7 +50,10 @@ struct InitialPose {
 
 pub(crate) fn run(args: &RefineArgs) -> Result<(), Failure> {
     let (scan, _) = read_scan(&args.file, args.json)?;
-    let camera = find_camera(&scan, &args.camera, args.json)?;
+    let Some(name) = args.camera.as_deref().filter(|_| !args.rig) else {
+        return run_rig(&scan, args);
+    };
+    let camera = find_camera(&scan, name, args.json)?;
     let (start, anchors) = match &args.initial {
         Some(path) => {
             let pose = read_initial(path, args.json)?;
@@ -69,6 +81,101 @@ pub(crate) fn run(args: &RefineArgs) -> Result<(), Failure> {
         print_text(&camera.name, &outcome, millis);
     }
     Ok(())
+}
+
+/// `--rig`: every camera together.
+fn run_rig(scan: &Scan, args: &RefineArgs) -> Result<(), Failure> {
+    let options = args.tuning.options(args.json)?;
+    let views: Vec<JointView<'_>> = scan
+        .cameras
+        .iter()
+        .enumerate()
+        .map(|(camera, frame)| JointView {
+            camera,
+            input: RefineInput {
+                cloud: &scan.lidar,
+                image: &frame.image,
+                camera: &frame.model,
+                start: frame.camera_from_lidar_guess,
+                anchors: &[],
+                hand_aligned: None,
+            },
+        })
+        .collect();
+    let started = Instant::now();
+    let outcome = refine_joint_on(&views, &options, &Threads::per_core());
+    let millis = started.elapsed().as_secs_f64() * 1e3;
+    let names: Vec<&str> = scan.cameras.iter().map(|c| c.name.as_str()).collect();
+    if args.json {
+        print_json(&joint_json(&names, &outcome, millis));
+    } else {
+        print_joint_text(&names, &outcome, millis);
+    }
+    Ok(())
+}
+
+/// `--rig --json`: the hypothesis chosen, every hypothesis's score, the lidar's motion, and per
+/// camera its pose and uncertainty (`docs/api.md`).
+fn joint_json(names: &[&str], outcome: &JointOutcome, millis: f64) -> serde_json::Value {
+    let name_of = |camera: usize| names.get(camera).copied().unwrap_or("?");
+    json!({
+        "hypothesis": outcome.hypothesis,
+        "scores": outcome.scores,
+        "lidar_motion": outcome.lidar_motion.to_row_major(),
+        "cameras": outcome.views.iter().map(|v| json!({
+            "camera": name_of(v.camera),
+            "camera_from_lidar": v.camera_from_lidar.to_row_major(),
+            "initial": v.initial.to_row_major(),
+            "on_its_own": v.on_its_own.to_row_major(),
+            "uncertainty": v.uncertainty,
+            "sigma": v.sigma,
+            "edges_in_view": v.edges_in_view,
+        })).collect::<Vec<_>>(),
+        "refused": outcome.refused,
+        "notes": outcome.notes,
+        "millis": millis,
+    })
+}
+
+fn print_joint_text(names: &[&str], outcome: &JointOutcome, millis: f64) {
+    let name_of = |camera: usize| names.get(camera).copied().unwrap_or("?");
+    if let Some(reason) = &outcome.refused {
+        println!("rig: refused: {reason}");
+    }
+    println!("rig: {:?} ({millis:.0} ms)", outcome.hypothesis);
+    for s in &outcome.scores {
+        let what = match s.hypothesis {
+            xrcal_shared::refine::RigHypothesis::CameraMoved { camera } => {
+                format!("camera {} moved", name_of(camera))
+            }
+            other => format!("{other:?}"),
+        };
+        println!(
+            "  {what:<32} score {:>12.1}  ({} parameters)",
+            s.score, s.parameters
+        );
+    }
+    let (angle_rad, distance_m) = RigidTransform::IDENTITY.distance_to(&outcome.lidar_motion);
+    println!(
+        "  lidar motion: {:.3}°, {:.3} m",
+        angle_rad.to_degrees(),
+        distance_m
+    );
+    for v in &outcome.views {
+        let (angle_rad, distance_m) = v.initial.distance_to(&v.camera_from_lidar);
+        println!(
+            "  {:<24} moved {:.3}° {:.3} m; ±{:.3}° ±{:.3} m; {} edges in view",
+            name_of(v.camera),
+            angle_rad.to_degrees(),
+            distance_m,
+            v.uncertainty.rotation_deg,
+            v.uncertainty.translation_m,
+            v.edges_in_view
+        );
+    }
+    for note in &outcome.notes {
+        println!("  note: {note}");
+    }
 }
 
 /// The camera named `name` (its `frame_id`), or a failure that lists the scan's cameras.

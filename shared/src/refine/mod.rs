@@ -52,8 +52,9 @@
 //! Levenberg–Marquardt); `search` finds the scene's best pose; `observability` measures what the
 //! scene pins there and which axes it holds; `fusion` fuses the scene's estimate with the
 //! person's; `verdict` concludes or refuses, with the covariance and radii of `uncertainty`. The
-//! per-camera problem stays apart from the search and the fusion so that a joint refinement of
-//! several cameras or scans can sum their objectives over one lidar motion.
+//! per-camera problem stays apart from the search and the fusion so that the joint refinement of
+//! several cameras or scans ([`refine_joint`], module `joint`) sums their objectives over one
+//! lidar motion.
 //!
 //! Pure: no IO, no clock (the caller times it), no randomness: the same input gives the same
 //! result.
@@ -61,6 +62,7 @@
 pub mod features;
 mod fusion;
 pub mod image;
+mod joint;
 mod nid;
 mod observability;
 mod options;
@@ -78,6 +80,10 @@ use serde::{Deserialize, Serialize};
 
 pub use features::{EdgeKind, LidarEdge, LidarEdgeParams, LidarEdges, lidar_edges};
 pub use image::EdgeParams;
+pub use joint::{
+    HypothesisScore, JointOutcome, JointView, JointViewOutcome, Parallel, RigHypothesis,
+    Sequential, refine_joint, refine_joint_on,
+};
 pub use options::{EdgeMatching, RefineOptions, SolverOptions};
 
 use crate::camera::CameraModel;

@@ -130,6 +130,13 @@ pub struct RefineOptions {
     pub nid_min_points_in_view: usize,
     /// Refuse with fewer lidar edge points in view.
     pub min_edges_in_view: usize,
+    /// A rig's joint refinement (`refine_joint`) scores each hypothesis of what moved by its
+    /// objective (a negative log-likelihood) plus this much per free parameter: 1 is Akaike's
+    /// criterion; more asks more evidence before believing that the cameras moved apart. Chosen
+    /// leaving one rig out (`docs/accuracy.md`): each camera's own objective is biased by about
+    /// 1° on real scans, which the likelihood does not know, so freeing every camera always fits
+    /// better by far more than Akaike's penalty.
+    pub rig_parameter_penalty: f64,
     /// Probability that the reported [`Uncertainty`](crate::protocol::Uncertainty) radii hold.
     pub confidence: f64,
     /// Seed of any randomness (none at present; kept so that results stay reproducible).
@@ -181,6 +188,7 @@ impl Default for RefineOptions {
             nid_min_points: 500,
             nid_min_points_in_view: 100,
             min_edges_in_view: 60,
+            rig_parameter_penalty: 20.0,
             confidence: 0.9,
             seed: 0,
         }

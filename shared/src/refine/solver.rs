@@ -192,6 +192,20 @@ pub(crate) struct Evaluation {
     pub num_in_view: usize,
 }
 
+impl Evaluation {
+    /// Nothing summed yet.
+    pub(crate) const ZERO: Self = Self {
+        cost: 0.0,
+        edge_cost: 0.0,
+        hessian: ZERO66,
+        gradient: ZERO6,
+        edge_information: ZERO66,
+        weighted_squared_distance: 0.0,
+        weighted_count: 0.0,
+        num_in_view: 0,
+    };
+}
+
 /// The parameters `(ω, v)` of a state.
 pub(crate) fn params_of(delta: &RigidTransform) -> Vec6 {
     let w = delta.rotation_vector_rad();
@@ -259,16 +273,7 @@ impl Problem<'_> {
     }
 
     fn evaluate_impl(&self, delta: &RigidTransform, with_model: bool) -> Evaluation {
-        let mut e = Evaluation {
-            cost: 0.0,
-            edge_cost: 0.0,
-            hessian: ZERO66,
-            gradient: ZERO6,
-            edge_information: ZERO66,
-            weighted_squared_distance: 0.0,
-            weighted_count: 0.0,
-            num_in_view: 0,
-        };
+        let mut e = Evaluation::ZERO;
         if !self.is_inside_bound(delta) {
             e.cost = f64::INFINITY;
             return e;
@@ -394,10 +399,23 @@ pub(crate) struct Minimum {
     pub iterations: usize,
 }
 
+/// What Levenberg–Marquardt minimises: one camera's [`Problem`], or a joint objective over
+/// several cameras and scans that share one motion (`super::joint`).
+pub(crate) trait Objective {
+    /// The objective and its Gauss–Newton model at `delta`.
+    fn evaluate(&self, delta: &RigidTransform) -> Evaluation;
+}
+
+impl Objective for Problem<'_> {
+    fn evaluate(&self, delta: &RigidTransform) -> Evaluation {
+        Problem::evaluate(self, delta)
+    }
+}
+
 /// Levenberg–Marquardt from `delta`, moving only the free parameters, for at most
 /// `max_iterations`.
-pub(crate) fn minimise(
-    problem: &Problem<'_>,
+pub(crate) fn minimise<O: Objective + ?Sized>(
+    problem: &O,
     delta: RigidTransform,
     free: &FreeMask,
     settings: &SolverOptions,

@@ -7,7 +7,8 @@
 use glam::DVec3;
 
 use super::{
-    EdgeKind, LidarEdgeParams, RefineInput, RefineOptions, RefineOutcome, lidar_edges, refine,
+    EdgeKind, JointOutcome, JointView, LidarEdgeParams, RefineInput, RefineOptions, RefineOutcome,
+    RigHypothesis, lidar_edges, refine, refine_joint,
 };
 use crate::eval::{PoseError, perturbed_start};
 use crate::pose::RigidTransform;
@@ -381,4 +382,115 @@ fn options_json_with_a_few_fields_reads_the_rest_as_the_defaults() {
         serde_json::from_str(r#"{"solver": {"max_iterations": 7}}"#).unwrap();
     assert_eq!(fewer.solver.max_iterations, 7);
     assert_eq!(fewer.solver.cross_check_max_iterations, 30);
+}
+
+/// Two cameras of one rig (each street stands for what one camera sees of the lidar's sweep;
+/// `truth` is its `camera_from_lidar`), with their starts.
+fn two_camera_rig(starts: [RigidTransform; 2], streets: &[SyntheticScan; 2]) -> JointOutcome {
+    let views: Vec<JointView<'_>> = streets
+        .iter()
+        .zip(starts)
+        .enumerate()
+        .map(|(camera, (street, start))| {
+            let c = &street.scan.cameras[0];
+            JointView {
+                camera,
+                input: RefineInput {
+                    cloud: &street.scan.lidar,
+                    image: &c.image,
+                    camera: &c.model,
+                    start,
+                    anchors: &[],
+                    hand_aligned: None,
+                },
+            }
+        })
+        .collect();
+    refine_joint(&views, &RefineOptions::default())
+}
+
+#[test]
+fn a_shared_lidar_motion_is_named_and_recovered_by_every_camera() {
+    let streets = [
+        street_through(Lens::PlumbBob, 11),
+        street_through(Lens::PlumbBob, 12),
+    ];
+    // The lidar moved by one motion (its frame): every camera's start is its truth composed
+    // with it.
+    let lidar_error = perturbed_start(&RigidTransform::IDENTITY, 1.0, 0.1, 7);
+    let truths = [0, 1].map(|k| streets[k].truth[0].camera_from_lidar);
+    let starts = truths.map(|t| t.compose(&lidar_error));
+    let outcome = two_camera_rig(starts, &streets);
+    assert!(outcome.refused.is_none(), "{:?}", outcome.refused);
+    assert_eq!(
+        outcome.hypothesis,
+        RigHypothesis::LidarMoved,
+        "scores {:?}",
+        outcome.scores
+    );
+    assert_eq!(
+        outcome.scores.len(),
+        4,
+        "lidar, camera 0, camera 1, independent"
+    );
+    for (k, view) in outcome.views.iter().enumerate() {
+        let before = PoseError::between(&starts[k], &truths[k]);
+        let after = PoseError::between(&view.camera_from_lidar, &truths[k]);
+        assert!(
+            after.rotation_deg() < 0.5 * before.rotation_deg(),
+            "camera {k}: {:.3}° → {:.3}°",
+            before.rotation_deg(),
+            after.rotation_deg()
+        );
+        assert!(
+            after.rotation_deg() <= view.uncertainty.rotation_deg,
+            "camera {k}: {:.3}° off, reported ±{:.3}°",
+            after.rotation_deg(),
+            view.uncertainty.rotation_deg
+        );
+        assert!(
+            after.translation_m() <= before.translation_m(),
+            "camera {k}: translation {:.3} m → {:.3} m",
+            before.translation_m(),
+            after.translation_m()
+        );
+    }
+    // One motion: the result of each camera is its start composed with it.
+    for (k, view) in outcome.views.iter().enumerate() {
+        let (r, t) = view
+            .camera_from_lidar
+            .distance_to(&starts[k].compose(&outcome.lidar_motion));
+        assert!(
+            r < 1e-9 && t < 1e-9,
+            "camera {k} is not on the shared motion"
+        );
+    }
+}
+
+#[test]
+fn a_camera_that_moved_alone_is_named_and_the_other_stays() {
+    let streets = [
+        street_through(Lens::PlumbBob, 11),
+        street_through(Lens::PlumbBob, 12),
+    ];
+    let truths = [0, 1].map(|k| streets[k].truth[0].camera_from_lidar);
+    // Camera 1 knocked 1° / 10 cm in its own frame; camera 0 where it was.
+    let starts = [truths[0], perturbed_start(&truths[1], 1.0, 0.1, 8)];
+    let outcome = two_camera_rig(starts, &streets);
+    assert!(outcome.refused.is_none(), "{:?}", outcome.refused);
+    assert_eq!(
+        outcome.hypothesis,
+        RigHypothesis::CameraMoved { camera: 1 },
+        "scores {:?}",
+        outcome.scores
+    );
+    assert_eq!(outcome.views[0].camera_from_lidar, starts[0]);
+    let before = PoseError::between(&starts[1], &truths[1]);
+    let after = PoseError::between(&outcome.views[1].camera_from_lidar, &truths[1]);
+    assert!(
+        after.rotation_deg() < 0.5 * before.rotation_deg(),
+        "camera 1: {:.3}° → {:.3}°",
+        before.rotation_deg(),
+        after.rotation_deg()
+    );
 }

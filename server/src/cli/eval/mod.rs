@@ -7,7 +7,10 @@
 //!   `--start-translation-m` from the truth, in random directions.
 //!
 //! Every camera of `truth.json` that the scan has is evaluated, `--seeds` times. "Before" is the
-//! pose the refinement starts from, "after" its result.
+//! pose the refinement starts from, "after" its result. `--rig` and `--joint` evaluate the
+//! joint refinement of several cameras and scans instead ([`rig`]).
+
+mod rig;
 
 use std::path::{Path, PathBuf};
 use std::sync::Mutex;
@@ -70,6 +73,20 @@ pub(crate) struct EvalArgs {
     /// Runs in parallel (each refinement itself is single-threaded; its `millis` is its own).
     #[arg(long, default_value_t = 1)]
     threads: usize,
+    /// Calibrate each scan's cameras together (the joint refinement; starts as for
+    /// `--operator none`, moved as `--moved` says).
+    #[arg(long)]
+    rig: bool,
+    /// Every scan below DIR shows the same rig: calibrate all of them together (implies
+    /// `--rig`).
+    #[arg(long)]
+    joint: bool,
+    /// With `--joint`: each seed takes this many of the scans, chosen by the seed.
+    #[arg(long)]
+    subset: Option<usize>,
+    /// With `--rig`: what the simulation moves.
+    #[arg(long, value_enum, default_value = "lidar")]
+    moved: rig::Moved,
     #[command(flatten)]
     tuning: super::refine::TuningArgs,
     /// Print JSON instead of text.
@@ -156,6 +173,10 @@ pub(crate) fn run(args: &EvalArgs) -> Result<(), Failure> {
             scan,
             cameras,
         });
+    }
+    if args.rig || args.joint {
+        rig::run(&cases, args, base_options);
+        return Ok(());
     }
     let model = match args.operator {
         Operator::Trained => Some(OperatorModel::trained()),
