@@ -1,10 +1,15 @@
 //! MCAP container → [`Scan`]: reads the records with the `mcap` crate and hands every message to
 //! the sans-IO [`ScanAssembler`] in `shared`. Sizes a file claims are checked before anything is
-//! allocated for them.
+//! allocated for them. Chunks are decompressed and walked here, every record length checked
+//! against what the chunk holds: mcap 0.26's `ChunkReader` adds a record's claimed length to the
+//! 9 bytes of its opcode and length unchecked, and a crafted length near `u64::MAX` panics it
+//! (`sans_io/linear_reader.rs`, "range start index 9 out of range for slice of length 8").
 
 use std::collections::BTreeMap;
 
-use mcap::records::Record;
+use std::io::Read;
+
+use mcap::records::{ChunkHeader, Record};
 use xrcal_shared::protocol::ErrorCode;
 use xrcal_shared::scan::{Scan, ScanAssembler, ScanError, ScanLimits};
 
@@ -165,12 +170,77 @@ pub fn decode_mcap(bytes: &[u8], limits: &ScanLimits) -> Result<Scan, IngestErro
                         limit_bytes: limits.max_chunk_decompressed_bytes,
                     });
                 }
-                for inner in mcap::read::ChunkReader::new(header, &data).map_err(container_error)? {
-                    records.handle(inner.map_err(container_error)?, &mut assembler)?;
-                }
+                for_each_chunk_record(&header, &data, |record| {
+                    records.handle(record, &mut assembler)
+                })?;
             }
             other => records.handle(other, &mut assembler)?,
         }
     }
     Ok(assembler.finish()?)
+}
+
+/// Hands each record of a chunk to `handle`, in order, after decompressing the chunk (its claimed
+/// size is already capped) and checking its CRC; a record longer than what is left of the chunk
+/// is a damaged file.
+fn for_each_chunk_record(
+    header: &ChunkHeader,
+    data: &[u8],
+    mut handle: impl FnMut(Record<'_>) -> Result<(), IngestError>,
+) -> Result<(), IngestError> {
+    let damaged = |message: String| IngestError::Container { message };
+    let expected = usize::try_from(header.uncompressed_size)
+        .map_err(|_| damaged(format!("a chunk claims {} bytes", header.uncompressed_size)))?;
+    let decompressed;
+    let content: &[u8] = match header.compression.as_str() {
+        "" => data,
+        "zstd" => {
+            decompressed = zstd::bulk::decompress(data, expected)
+                .map_err(|e| damaged(format!("a zstd chunk does not decompress: {e}")))?;
+            &decompressed
+        }
+        "lz4" => {
+            let mut out = Vec::with_capacity(expected);
+            lz4::Decoder::new(data)
+                .and_then(|d| d.take(header.uncompressed_size + 1).read_to_end(&mut out))
+                .map_err(|e| damaged(format!("an lz4 chunk does not decompress: {e}")))?;
+            decompressed = out;
+            &decompressed
+        }
+        other => return Err(damaged(format!("unsupported chunk compression {other:?}"))),
+    };
+    if content.len() != expected {
+        return Err(damaged(format!(
+            "a chunk claims {expected} bytes when decompressed but holds {}",
+            content.len()
+        )));
+    }
+    // A CRC of 0 means none was written (the MCAP specification).
+    let crc = crc32fast::hash(content);
+    if header.uncompressed_crc != 0 && crc != header.uncompressed_crc {
+        return Err(damaged(format!(
+            "a chunk's CRC is {crc:#010x}, its header says {:#010x}",
+            header.uncompressed_crc
+        )));
+    }
+    let mut rest = content;
+    while let Some((&opcode, after)) = rest.split_first() {
+        let Some((length, after)) = after.split_first_chunk::<8>() else {
+            return Err(damaged(format!(
+                "a chunk ends inside a record header ({} bytes left)",
+                rest.len()
+            )));
+        };
+        let claimed = u64::from_le_bytes(*length);
+        let Some(body) = usize::try_from(claimed).ok().and_then(|n| after.get(..n)) else {
+            return Err(damaged(format!(
+                "a record (opcode {opcode:#04x}) inside a chunk claims {claimed} bytes, but only \
+                 {} are left in the chunk",
+                after.len()
+            )));
+        };
+        handle(mcap::parse_record(opcode, body).map_err(container_error)?)?;
+        rest = &after[body.len()..];
+    }
+    Ok(())
 }

@@ -96,6 +96,29 @@ fn patch_first_chunk_uncompressed_size(file: &mut [u8], size: u64) {
     }
 }
 
+/// In the first chunk (uncompressed), sets the first inner record's length to `length` and the
+/// chunk's CRC to 0 (not checked), as a crafted file would.
+fn patch_first_inner_record_length(file: &mut [u8], length: u64) {
+    let mut offset = 8; // magic
+    loop {
+        let opcode = file[offset];
+        let len = u64::from_le_bytes(file[offset + 1..offset + 9].try_into().unwrap()) as usize;
+        if opcode == 0x06 {
+            let body = offset + 9;
+            // start_time, end_time, uncompressed_size, then the CRC.
+            file[body + 24..body + 28].copy_from_slice(&0u32.to_le_bytes());
+            let compression_len =
+                u32::from_le_bytes(file[body + 28..body + 32].try_into().unwrap()) as usize;
+            assert_eq!(compression_len, 0, "the chunk must be uncompressed");
+            // The records' byte length, then the first record: opcode, length.
+            let first = body + 32 + 8;
+            file[first + 1..first + 9].copy_from_slice(&length.to_le_bytes());
+            return;
+        }
+        offset += 9 + len;
+    }
+}
+
 /// (name, file, expected error, whether the memory bound applies).
 type Case = (&'static str, Vec<u8>, fn(&IngestError) -> bool, bool);
 
@@ -187,6 +210,19 @@ fn bad_scans_fail_with_typed_errors_and_bounded_memory() {
                     }
                 )
             },
+            true,
+        ));
+    }
+
+    // A record inside a chunk that claims to be longer than anything (it panicked mcap 0.26's
+    // reader: "range start index 9 out of range for slice of length 8").
+    for length in [u64::MAX, u64::MAX - 8, 1 << 40] {
+        let mut huge_record = to_mcap(&messages, ChunkCompression::None);
+        patch_first_inner_record_length(&mut huge_record, length);
+        cases.push((
+            "a record inside a chunk claims more bytes than the chunk has",
+            huge_record,
+            |e| matches!(e, IngestError::Container { .. }),
             true,
         ));
     }
