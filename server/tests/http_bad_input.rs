@@ -319,6 +319,26 @@ async fn bad_requests_are_refused_and_store_nothing(db: &TestDb) -> anyhow::Resu
         )
         .await;
     assert_eq!((status, code(&body)), (400, "bad_query"), "{body}");
+    // Numbers a Duration cannot hold: refused, not a panic in the handler.
+    for wait in ["NaN", "inf", "-inf", "-1", "1e400"] {
+        let (status, body) = server
+            .get_json(
+                &format!("/api/v1/jobs/{job_id}/result?wait={wait}"),
+                Some(&car1),
+            )
+            .await;
+        assert_eq!(
+            (status, code(&body)),
+            (400, "bad_query"),
+            "wait={wait}: {body}"
+        );
+        assert!(
+            body["error"]["message"]
+                .as_str()
+                .is_some_and(|m| m.contains("wait must be")),
+            "wait={wait}: {body}"
+        );
+    }
     let (status, body) = server.get_json("/api/v1/nothing-here", Some(&alice)).await;
     assert_eq!((status, code(&body)), (404, "no_route"));
 
@@ -375,6 +395,8 @@ async fn bad_requests_are_refused_and_store_nothing(db: &TestDb) -> anyhow::Resu
         b"{\"camera_from_lidar\": 5}",
         b"{\"camera_from_lidar\": [[2,0,0,0],[0,1,0,0],[0,0,1,0],[0,0,0,1]]}",
         b"{\"pose\": []}",
+        // Rigid, but the camera 1e300 m from the lidar.
+        b"{\"camera_from_lidar\": [[1,0,0,1e300],[0,1,0,0],[0,0,1,0],[0,0,0,1]]}",
     ] {
         let (status, body) = server
             .post(
@@ -411,6 +433,26 @@ async fn bad_requests_are_refused_and_store_nothing(db: &TestDb) -> anyhow::Resu
         .await;
     assert_eq!(session.next().await["error"]["code"], "bad_edit");
     assert_eq!(session.next().await["state"]["last_seq"], 0);
+    // Finite but beyond any scan: a pose 1e300 m out, an anchor 1e30 m out, an id of 16 000
+    // characters.
+    let identity = [
+        [1.0, 0.0, 0.0, 0.0],
+        [0.0, 1.0, 0.0, 0.0],
+        [0.0, 0.0, 1.0, 0.0],
+        [0.0, 0.0, 0.0, 1.0],
+    ];
+    let mut far = identity;
+    far[0][3] = 1e300;
+    for edit in [
+        json!({"set_pose": {"camera_from_lidar": far}}),
+        json!({"add_anchor": {"id": "a1", "point_in_lidar": [1e30, 0, 0], "pixel": [10, 10]}}),
+        json!({"add_anchor": {"id": "x".repeat(16_000), "point_in_lidar": [5, 0, 0], "pixel": [10, 10]}}),
+    ] {
+        session.send(json!({"seq": 1, "edit": edit})).await;
+        let error = session.next().await;
+        assert_eq!(error["error"]["code"], "bad_edit", "{edit}: {error}");
+        assert_eq!(session.next().await["state"]["last_seq"], 0);
+    }
     session.send(json!({"seq": 1, "edit": {"undo": {}}})).await;
     assert_eq!(
         session.next().await,

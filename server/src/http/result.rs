@@ -7,12 +7,12 @@ use axum::extract::State;
 use axum::http::StatusCode;
 use axum::response::{IntoResponse, Response};
 use serde::Deserialize;
-use xrcal_shared::protocol::{JobStatus, PendingResult};
+use xrcal_shared::protocol::{ErrorCode, JobStatus, PendingResult};
 
 use super::extract::{ApiPath, ApiQuery};
 use crate::auth::Principal;
 use crate::service::access::visible_job;
-use crate::service::{ApiResult, AppState};
+use crate::service::{ApiResult, AppError, AppState};
 
 /// Query of the result endpoint.
 #[derive(Debug, Deserialize, utoipa::IntoParams)]
@@ -39,12 +39,7 @@ pub async fn get_result(
     ApiPath(job_id): ApiPath<String>,
     ApiQuery(query): ApiQuery<ResultQuery>,
 ) -> ApiResult<Response> {
-    let wait = Duration::from_secs_f64(
-        query
-            .wait
-            .unwrap_or(0.0)
-            .clamp(0.0, state.config.http.max_long_poll.as_secs_f64()),
-    );
+    let wait = long_poll_wait(query.wait, state.config.http.max_long_poll)?;
     let deadline = tokio::time::Instant::now() + wait;
     // Subscribe before reading, so a delivery between the read and the wait is not missed.
     let mut changes = state.notifier.subscribe_jobs();
@@ -78,4 +73,20 @@ pub async fn get_result(
         };
         let _woken_or_timed_out = tokio::time::timeout(sleep, wake).await;
     }
+}
+
+/// The long-poll's wait: `requested` seconds (none: 0) up to `cap`. NaN, infinities and negative
+/// numbers are refused (`Duration` cannot hold them).
+fn long_poll_wait(requested: Option<f64>, cap: Duration) -> Result<Duration, AppError> {
+    let seconds = requested.unwrap_or(0.0);
+    if !seconds.is_finite() || seconds < 0.0 {
+        return Err(AppError::new(
+            ErrorCode::BadQuery,
+            format!(
+                "wait must be a number of seconds from 0 to {} (got {seconds}); omit it not to wait",
+                cap.as_secs_f64()
+            ),
+        ));
+    }
+    Ok(Duration::from_secs_f64(seconds.min(cap.as_secs_f64())))
 }

@@ -5,7 +5,7 @@ use axum::body::Bytes;
 use axum::extract::State;
 use serde::Deserialize;
 use xrcal_shared::pose::PoseMatrix;
-use xrcal_shared::protocol::{ErrorCode, JobView};
+use xrcal_shared::protocol::{ErrorCode, JobView, check_pose};
 
 use super::extract::ApiPath;
 use crate::auth::Principal;
@@ -30,6 +30,8 @@ fn submitted_pose(body: &[u8]) -> Result<Option<PoseMatrix>, AppError> {
             ),
         )
     })?;
+    check_pose(&parsed.camera_from_lidar)
+        .map_err(|e| AppError::new(ErrorCode::BadJson, e.to_string()))?;
     Ok(Some(parsed.camera_from_lidar))
 }
 

@@ -9,7 +9,10 @@ mod session_model;
 use serde::{Deserialize, Serialize};
 
 pub use error_code::ErrorCode;
-pub use session_model::{EditError, MAX_ANCHORS, SessionModel};
+pub use session_model::{
+    EditError, MAX_ANCHOR_ID_CHARS, MAX_ANCHOR_PIXEL, MAX_ANCHOR_RANGE_M, MAX_ANCHORS,
+    MAX_POSE_TRANSLATION_M, SessionModel, check_pose,
+};
 
 use crate::pose::PoseMatrix;
 

@@ -5,7 +5,7 @@ use super::{Anchor, Edit, SessionSnapshot};
 use crate::pose::PoseMatrix;
 
 /// Why an edit cannot be applied.
-#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum EditError {
     /// `add_anchor` with an id that exists.
     #[error("an anchor with id '{id}' exists; use move_anchor to move it")]
@@ -19,10 +19,90 @@ pub enum EditError {
     /// Too many anchors.
     #[error("a session holds at most {limit} anchors")]
     TooManyAnchors { limit: usize },
+    /// An anchor id longer than [`MAX_ANCHOR_ID_CHARS`].
+    #[error("an anchor id has {chars} characters; at most {limit} are accepted")]
+    AnchorIdTooLong { chars: usize, limit: usize },
+    /// An anchor's lidar point or pixel beyond any scan's reach.
+    #[error(
+        "anchor '{id}' lies {range_m:.3e} m from the lidar at pixel magnitude {pixel:.3e}; anchors \
+         lie within {max_range_m} m and {max_pixel} px"
+    )]
+    AnchorOutOfReach {
+        id: String,
+        range_m: f64,
+        pixel: f64,
+        max_range_m: f64,
+        max_pixel: f64,
+    },
+    /// A pose whose translation is beyond any vehicle's size.
+    #[error(
+        "the pose puts the camera {translation_m:.3e} m from the lidar; at most {limit_m} m is \
+         accepted (check the units: metres)"
+    )]
+    PoseTooFar { translation_m: f64, limit_m: f64 },
 }
 
 /// Most anchors in one session.
 pub const MAX_ANCHORS: usize = 64;
+
+/// Longest anchor id, in characters (the client's ids are a few).
+pub const MAX_ANCHOR_ID_CHARS: usize = 64;
+
+/// Farthest an anchor's lidar point may be, metres (beyond any automotive lidar's range).
+pub const MAX_ANCHOR_RANGE_M: f64 = 1000.0;
+
+/// Largest magnitude of an anchor's pixel coordinate (beyond any camera's image).
+pub const MAX_ANCHOR_PIXEL: f64 = 100_000.0;
+
+/// Farthest a camera may be from the lidar in a pose a session holds or a vehicle is given,
+/// metres: any vehicle is smaller, so a larger translation is a unit or typing error.
+pub const MAX_POSE_TRANSLATION_M: f64 = 100.0;
+
+/// Refuses a pose whose translation exceeds [`MAX_POSE_TRANSLATION_M`] (the server checks every
+/// submitted pose with this too).
+pub fn check_pose(pose: &PoseMatrix) -> Result<(), EditError> {
+    let m = pose.matrix();
+    let translation_m = (m[0][3] * m[0][3] + m[1][3] * m[1][3] + m[2][3] * m[2][3]).sqrt();
+    if translation_m <= MAX_POSE_TRANSLATION_M {
+        Ok(())
+    } else {
+        Err(EditError::PoseTooFar {
+            translation_m,
+            limit_m: MAX_POSE_TRANSLATION_M,
+        })
+    }
+}
+
+/// Refuses an anchor that is not finite, lies out of reach or has an overlong id.
+fn check_anchor(a: &Anchor) -> Result<(), EditError> {
+    let chars = a.id.chars().count();
+    if chars > MAX_ANCHOR_ID_CHARS {
+        return Err(EditError::AnchorIdTooLong {
+            chars,
+            limit: MAX_ANCHOR_ID_CHARS,
+        });
+    }
+    if !a
+        .point_in_lidar
+        .iter()
+        .chain(a.pixel.iter())
+        .all(|v| v.is_finite())
+    {
+        return Err(EditError::NonFiniteAnchor { id: a.id.clone() });
+    }
+    let range_m = a.point_in_lidar.iter().map(|v| v * v).sum::<f64>().sqrt();
+    let pixel = a.pixel.iter().fold(0.0_f64, |m, v| m.max(v.abs()));
+    if range_m > MAX_ANCHOR_RANGE_M || pixel > MAX_ANCHOR_PIXEL {
+        return Err(EditError::AnchorOutOfReach {
+            id: a.id.clone(),
+            range_m,
+            pixel,
+            max_range_m: MAX_ANCHOR_RANGE_M,
+            max_pixel: MAX_ANCHOR_PIXEL,
+        });
+    }
+    Ok(())
+}
 
 /// The content that undo and redo move between.
 #[derive(Debug, Clone, PartialEq)]
@@ -97,17 +177,6 @@ impl SessionModel {
 
     fn apply_content(&mut self, edit: &Edit) -> Result<(), EditError> {
         let anchor_index = |anchors: &[Anchor], id: &str| anchors.iter().position(|a| a.id == id);
-        let check_finite = |a: &Anchor| {
-            if a.point_in_lidar
-                .iter()
-                .chain(a.pixel.iter())
-                .all(|v| v.is_finite())
-            {
-                Ok(())
-            } else {
-                Err(EditError::NonFiniteAnchor { id: a.id.clone() })
-            }
-        };
         let mut next = self.current.clone();
         match edit {
             Edit::Undo {} => {
@@ -124,9 +193,12 @@ impl SessionModel {
                 }
                 return Ok(());
             }
-            Edit::SetPose { camera_from_lidar } => next.camera_from_lidar = *camera_from_lidar,
+            Edit::SetPose { camera_from_lidar } => {
+                check_pose(camera_from_lidar)?;
+                next.camera_from_lidar = *camera_from_lidar;
+            }
             Edit::AddAnchor(anchor) => {
-                check_finite(anchor)?;
+                check_anchor(anchor)?;
                 if anchor_index(&next.anchors, &anchor.id).is_some() {
                     return Err(EditError::DuplicateAnchor {
                         id: anchor.id.clone(),
@@ -138,7 +210,7 @@ impl SessionModel {
                 next.anchors.push(anchor.clone());
             }
             Edit::MoveAnchor(anchor) => {
-                check_finite(anchor)?;
+                check_anchor(anchor)?;
                 let i = anchor_index(&next.anchors, &anchor.id).ok_or_else(|| {
                     EditError::UnknownAnchor {
                         id: anchor.id.clone(),
@@ -206,6 +278,46 @@ mod tests {
             point_in_lidar: [1.0, 2.0, 3.0],
             pixel: [u, 20.0],
         }
+    }
+
+    #[test]
+    fn poses_and_anchors_beyond_reach_are_refused_and_change_nothing() {
+        let mut model = SessionModel::new(pose(0.0));
+        let far = Edit::SetPose {
+            camera_from_lidar: pose(1e300),
+        };
+        assert!(matches!(
+            model.apply(1, &far),
+            Err(EditError::PoseTooFar { limit_m, .. }) if limit_m == MAX_POSE_TRANSLATION_M
+        ));
+        let edge = Edit::SetPose {
+            camera_from_lidar: pose(MAX_POSE_TRANSLATION_M),
+        };
+        model.apply(1, &edge).unwrap();
+        let mut distant = anchor("a", 10.0);
+        distant.point_in_lidar = [1e30, 0.0, 0.0];
+        assert!(matches!(
+            model.apply(2, &Edit::AddAnchor(distant)),
+            Err(EditError::AnchorOutOfReach { .. })
+        ));
+        let mut off_image = anchor("b", 1e9);
+        off_image.id = "b".into();
+        assert!(matches!(
+            model.apply(2, &Edit::AddAnchor(off_image)),
+            Err(EditError::AnchorOutOfReach { .. })
+        ));
+        let long_id = anchor(&"x".repeat(MAX_ANCHOR_ID_CHARS + 1), 10.0);
+        assert!(matches!(
+            model.apply(2, &Edit::AddAnchor(long_id)),
+            Err(EditError::AnchorIdTooLong { chars, .. }) if chars == MAX_ANCHOR_ID_CHARS + 1
+        ));
+        // A move is held to the same bounds as an add.
+        model.apply(2, &Edit::AddAnchor(anchor("a", 10.0))).unwrap();
+        let mut moved_far = anchor("a", 10.0);
+        moved_far.point_in_lidar = [0.0, 2e3, 0.0];
+        assert!(model.apply(3, &Edit::MoveAnchor(moved_far)).is_err());
+        assert_eq!(model.anchors(), &[anchor("a", 10.0)]);
+        assert_eq!(model.last_seq(), 2);
     }
 
     #[test]
