@@ -414,6 +414,17 @@ async fn bad_requests_are_refused_and_store_nothing(db: &TestDb) -> anyhow::Resu
         );
     }
 
+    // A body over the limit is a JSON error too (axum's own 413 is plain text).
+    let (status, body) = server
+        .post(
+            &format!("/api/v1/jobs/{job_id}/submit"),
+            Some(&alice),
+            "application/json",
+            vec![b' '; 3 << 20],
+        )
+        .await;
+    assert_eq!((status, code(&body)), (413, "bad_json"), "{body}");
+
     // The edit stream: a skipped seq, malformed frames, an impossible edit; none is stored.
     let mut session = server.session(&job_id, &alice).await;
     let state = session.next().await;

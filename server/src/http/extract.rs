@@ -70,6 +70,29 @@ impl<T: DeserializeOwned, S: Send + Sync> FromRequest<S> for ApiJson<T> {
     }
 }
 
+/// A raw body whose rejection (over the body limit, a broken stream) is a JSON error with the
+/// rejection's status, as every error is; axum's own answers in plain text.
+#[derive(Debug)]
+pub struct ApiBytes(pub axum::body::Bytes);
+
+impl<S: Send + Sync> FromRequest<S> for ApiBytes {
+    type Rejection = AppError;
+
+    async fn from_request(req: Request, state: &S) -> Result<Self, Self::Rejection> {
+        match axum::body::Bytes::from_request(req, state).await {
+            Ok(bytes) => Ok(Self(bytes)),
+            Err(rejection) => Err(AppError::with_status(
+                rejection.status().as_u16(),
+                ErrorCode::BadJson,
+                format!(
+                    "the request body could not be read: {}; a pose body is a few hundred bytes",
+                    rejection.body_text()
+                ),
+            )),
+        }
+    }
+}
+
 /// Path parameters whose rejection is a JSON error.
 #[derive(Debug)]
 pub struct ApiPath<T>(pub T);

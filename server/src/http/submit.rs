@@ -1,13 +1,12 @@
 //! `POST /jobs/{id}/submit`: delivers exactly the pose the person submits.
 
 use axum::Json;
-use axum::body::Bytes;
 use axum::extract::State;
 use serde::Deserialize;
 use xrcal_shared::pose::PoseMatrix;
 use xrcal_shared::protocol::{ErrorCode, JobView, check_pose};
 
-use super::extract::ApiPath;
+use super::extract::{ApiBytes, ApiPath};
 use crate::auth::Principal;
 use crate::service::{ApiResult, AppError, AppState, submissions};
 
@@ -42,12 +41,13 @@ fn submitted_pose(body: &[u8]) -> Result<Option<PoseMatrix>, AppError> {
         (status = 200, description = "the delivered job"),
         (status = 400, description = "bad JSON or not a rigid transform"),
         (status = 409, description = "not the claim holder"),
+        (status = 413, description = "a body over 2 MiB"),
     ))]
 pub async fn submit(
     State(state): State<AppState>,
     principal: Principal,
     ApiPath(job_id): ApiPath<String>,
-    body: Bytes,
+    ApiBytes(body): ApiBytes,
 ) -> ApiResult<Json<JobView>> {
     let view = submissions::submit(&state, &principal, &job_id, submitted_pose(&body)).await?;
     Ok(Json(view))
