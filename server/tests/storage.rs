@@ -13,8 +13,8 @@ use std::time::Duration;
 use common::db::TestDb;
 use xrcal_server::storage::{
     AppendEdit, Backend, ClaimOutcome, Cursor, InsertScan, JobFilter, JobFrames, JobRecord, NewJob,
-    NewScan, NewToken, Notification, Role, StoreError, SubmitOutcome, Work, WorkFailure, WorkState,
-    rfc3339_ms,
+    NewScan, NewToken, Notification, Role, Store, StoreError, SubmitOutcome, Work, WorkFailure,
+    WorkState, rfc3339_ms,
 };
 use xrcal_shared::camera::CameraModel;
 use xrcal_shared::pose::{PoseMatrix, RigidTransform};
@@ -24,6 +24,7 @@ use xrcal_shared::protocol::{
 
 crate::backend_tests! {
     migrations_are_idempotent,
+    first_connections_at_once_all_migrate,
     tokens_round_trip,
     upload_is_idempotent,
     concurrent_uploads_with_one_key_store_one_scan,
@@ -99,7 +100,7 @@ fn statuses(job: &JobRecord) -> Vec<JobStatus> {
 }
 
 /// A scan with one job, meshed and ready; returns the job id.
-async fn ready_job(store: &xrcal_server::storage::Store, scan_id: &str) -> anyhow::Result<String> {
+async fn ready_job(store: &Store, scan_id: &str) -> anyhow::Result<String> {
     created(
         store
             .insert_scan(&new_scan(scan_id, "car-1", None, &["cam_front"], T0))
@@ -151,6 +152,25 @@ async fn migrations_are_idempotent(db: &TestDb) -> anyhow::Result<()> {
         // Bytes 18 and 19 of the header are the file format versions: 2 means WAL.
         let header = std::fs::read(&path)?;
         assert_eq!(header[18..20], [2, 2], "SQLite runs in WAL mode");
+    }
+    Ok(())
+}
+
+/// Several processes starting on a fresh database at once (`serve` beside `admin create-token`)
+/// all find it migrated; none fails with "table … already exists".
+async fn first_connections_at_once_all_migrate(db: &TestDb) -> anyhow::Result<()> {
+    let connecting: Vec<_> = (0..6)
+        .map(|_| {
+            let url = db.url.clone();
+            tokio::spawn(async move { Store::connect(&url).await })
+        })
+        .collect();
+    for (k, task) in connecting.into_iter().enumerate() {
+        let store = task
+            .await?
+            .map_err(|e| anyhow::anyhow!("connection {k} failed: {e:#}"))?;
+        assert!(store.ping().await);
+        store.close().await;
     }
     Ok(())
 }
@@ -1029,7 +1049,7 @@ async fn sigkill_child() {
     let (Ok(url), Ok(job)) = (std::env::var(CHILD_DB_ENV), std::env::var(CHILD_JOB_ENV)) else {
         return;
     };
-    let store = xrcal_server::storage::Store::connect(&url).await.unwrap();
+    let store = Store::connect(&url).await.unwrap();
     for seq in 1..=100_000_u64 {
         let edit = Edit::RemoveAnchor {
             id: format!("a{seq}"),

@@ -122,7 +122,7 @@ impl fmt::Debug for Store {
 impl Store {
     /// Connects to the database named by `url` (see the module docs for the forms) and applies
     /// the migrations that are not applied yet. Several processes may do this at once: on
-    /// PostgreSQL the migrator takes an advisory lock.
+    /// PostgreSQL the migrator takes an advisory lock; on SQLite a lock file beside the database.
     pub async fn connect(url: &str) -> anyhow::Result<Store> {
         sqlx::any::install_default_drivers();
         let backend = Backend::from_url(url).with_context(|| {
@@ -165,9 +165,14 @@ impl Store {
             Backend::Sqlite => &SQLITE_MIGRATOR,
             Backend::Postgres => &POSTGRES_MIGRATOR,
         };
+        let migration_lock = match backend {
+            Backend::Sqlite => sqlite_migration_lock(&url).await?,
+            Backend::Postgres => None,
+        };
         migrator.run(&pool).await.with_context(|| {
             format!("applying the {backend} migrations to {}", redact_url(&url))
         })?;
+        drop(migration_lock);
         Ok(Store {
             pool,
             backend,
@@ -728,6 +733,37 @@ pub fn rfc3339_ms(ms: i64) -> String {
 
 /// Adds `mode=rwc` (create when missing) unless a mode is given, and creates the parent folder
 /// of the database file, so `xrcal serve` works on a fresh machine.
+/// An exclusive lock on `<database file>.migrate-lock`, held while migrating (none for an
+/// in-memory database). sqlx's SQLite migrator takes no lock of its own, so two processes
+/// starting on a fresh file (`serve` beside `admin create-token`) both ran the first migration
+/// and one failed with "table tokens already exists".
+async fn sqlite_migration_lock(prepared_url: &str) -> anyhow::Result<Option<std::fs::File>> {
+    let path = prepared_url
+        .strip_prefix("sqlite://")
+        .unwrap_or(prepared_url)
+        .split('?')
+        .next()
+        .unwrap_or_default();
+    if path.is_empty() || path == ":memory:" {
+        return Ok(None);
+    }
+    let lock_path = std::path::PathBuf::from(format!("{path}.migrate-lock"));
+    let locked = tokio::task::spawn_blocking(move || -> std::io::Result<std::fs::File> {
+        let file = std::fs::OpenOptions::new()
+            .create(true)
+            .truncate(false)
+            .write(true)
+            .open(&lock_path)?;
+        // Blocks until the process migrating now is done; the lock goes with the file.
+        file.lock()?;
+        Ok(file)
+    })
+    .await
+    .context("waiting for the migration lock")?
+    .with_context(|| format!("locking {path}.migrate-lock for the migrations"))?;
+    Ok(Some(locked))
+}
+
 fn prepare_sqlite_url(url: &str) -> anyhow::Result<String> {
     let rest = url
         .strip_prefix("sqlite://")
