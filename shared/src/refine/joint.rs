@@ -534,6 +534,8 @@ struct GroupFit {
     /// The final-scale objective at `motion` on the edge points in view at the start, the
     /// prior included.
     cost: f64,
+    /// The same objective at no motion (the group's views where they started).
+    cost_at_start: f64,
     /// The motion's covariance (lidar frame): the scene's information with the prior, and the
     /// scatter of the views' own rotations about it.
     covariance: Mat6,
@@ -642,7 +644,7 @@ fn fit_hypotheses(
         } else {
             fit_group(views, &members, false, options, iterations)
         };
-        at_start.push(judge(views, &members, options).cost(&RigidTransform::IDENTITY));
+        at_start.push(fit.cost_at_start);
         per_camera.push((camera, members, fit));
     }
     let penalty = options.rig_parameter_penalty;
@@ -790,6 +792,7 @@ fn fit_group(
     GroupFit {
         motion,
         cost,
+        cost_at_start: judge.cost(&RigidTransform::IDENTITY),
         covariance: group_covariance(views, members, &motion, &own_motions, options),
     }
 }
