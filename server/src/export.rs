@@ -5,7 +5,7 @@ use std::fmt::Write as _;
 
 use xrcal_shared::camera::CameraModel;
 use xrcal_shared::pose::RigidTransform;
-use xrcal_shared::protocol::Uncertainty;
+use xrcal_shared::protocol::JobResult;
 
 /// The export formats of `xrcal export`.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
@@ -31,14 +31,30 @@ pub struct Extrinsic<'a> {
     pub lidar_frame: &'a str,
     /// The camera's (optical) frame id.
     pub camera_frame: &'a str,
-    /// Maps lidar points into the camera optical frame.
-    pub camera_from_lidar: RigidTransform,
-    /// Uncertainty, when known.
-    pub uncertainty: Option<Uncertainty>,
+    /// The delivered result: the pose and how it was made.
+    pub result: &'a JobResult,
     /// The camera's intrinsics.
     pub camera: &'a CameraModel,
-    /// When it was delivered.
-    pub delivered_at: &'a str,
+}
+
+impl Extrinsic<'_> {
+    /// How the pose was made, in one line for a file's comment.
+    fn provenance(&self) -> String {
+        let r = self.result;
+        let mut line = format!("method {}", r.method.as_str());
+        if let Some(u) = &r.uncertainty {
+            let _ = write!(
+                line,
+                ", uncertainty {:.3} deg / {:.4} m",
+                u.rotation_deg, u.translation_m
+            );
+        }
+        if let Some(by) = &r.submitted_by {
+            let _ = write!(line, ", submitted by {by}");
+        }
+        let _ = write!(line, ", delivered {}", r.delivered_at);
+        line
+    }
 }
 
 /// Roll, pitch, yaw (fixed axes x, y, z: `R = Rz(yaw)·Ry(pitch)·Rx(roll)`), as URDF and ROS use.
@@ -67,9 +83,9 @@ fn join(values: &[f64]) -> String {
 
 /// Renders the extrinsic in `format`.
 pub fn render(format: ExportFormat, e: &Extrinsic<'_>) -> String {
-    let m = e.camera_from_lidar.to_row_major();
+    let m = *e.result.camera_from_lidar.matrix();
     // The TF/URDF convention: the child's pose in the parent, here the camera in the lidar frame.
-    let lidar_from_camera = e.camera_from_lidar.inverse();
+    let lidar_from_camera = e.result.camera_from_lidar.transform().inverse();
     let t = lidar_from_camera.translation_m;
     let q = lidar_from_camera.rotation;
     let mut out = String::new();
@@ -81,8 +97,13 @@ pub fn render(format: ExportFormat, e: &Extrinsic<'_>) -> String {
                 "direction": "camera_from_lidar maps points in the lidar frame into the camera optical frame (x right, y down, z forward)",
                 "lidar_frame": e.lidar_frame,
                 "camera_frame": e.camera_frame,
-                "uncertainty": e.uncertainty,
-                "delivered_at": e.delivered_at,
+                "method": e.result.method,
+                "uncertainty": e.result.uncertainty,
+                "covariance": e.result.covariance,
+                "refinement": e.result.refinement,
+                "anchors": e.result.anchors,
+                "submitted_by": e.result.submitted_by,
+                "delivered_at": e.result.delivered_at,
             });
             out = serde_json::to_string_pretty(&value).unwrap_or_default();
             out.push('\n');
@@ -91,9 +112,11 @@ pub fn render(format: ExportFormat, e: &Extrinsic<'_>) -> String {
             let _ = write!(
                 out,
                 "# xrcal job {job}: the camera's pose in the lidar frame (lidar_from_camera = camera_from_lidar⁻¹)\n\
+                 # {made}\n\
                  transforms:\n\
                  - header:\n    frame_id: {parent}\n  child_frame_id: {child}\n  transform:\n    translation:\n      x: {tx:.9}\n      y: {ty:.9}\n      z: {tz:.9}\n    rotation:\n      x: {qx:.12}\n      y: {qy:.12}\n      z: {qz:.12}\n      w: {qw:.12}\n",
                 job = e.job_id,
+                made = e.provenance(),
                 parent = e.lidar_frame,
                 child = e.camera_frame,
                 tx = t.x,
@@ -109,12 +132,13 @@ pub fn render(format: ExportFormat, e: &Extrinsic<'_>) -> String {
             let [roll, pitch, yaw] = roll_pitch_yaw_rad(&lidar_from_camera);
             let _ = write!(
                 out,
-                "<!-- xrcal job {job}: camera pose in the lidar frame -->\n\
+                "<!-- xrcal job {job}: camera pose in the lidar frame; {made} -->\n\
                  <joint name=\"{parent}_to_{child}\" type=\"fixed\">\n  <parent link=\"{parent}\"/>\n  <child link=\"{child}\"/>\n  <origin xyz=\"{:.9} {:.9} {:.9}\" rpy=\"{roll:.12} {pitch:.12} {yaw:.12}\"/>\n</joint>\n",
                 t.x,
                 t.y,
                 t.z,
                 job = e.job_id,
+                made = e.provenance(),
                 parent = e.lidar_frame,
                 child = e.camera_frame,
             );
@@ -124,13 +148,14 @@ pub fn render(format: ExportFormat, e: &Extrinsic<'_>) -> String {
             let d = e.camera.distortion.coefficients();
             let _ = write!(
                 out,
-                "%YAML:1.0\n---\n# xrcal job {job}: camera_from_lidar maps {lidar} points into {camera}\n\
+                "%YAML:1.0\n---\n# xrcal job {job}: camera_from_lidar maps {lidar} points into {camera}\n# {made}\n\
                  camera_from_lidar: !!opencv-matrix\n   rows: 4\n   cols: 4\n   dt: d\n   data: [ {ext} ]\n\
                  camera_matrix: !!opencv-matrix\n   rows: 3\n   cols: 3\n   dt: d\n   data: [ {fx:.9}, 0., {cx:.9}, 0., {fy:.9}, {cy:.9}, 0., 0., 1. ]\n\
                  distortion_model: \"{model}\"\n\
                  distortion_coefficients: !!opencv-matrix\n   rows: 1\n   cols: {nd}\n   dt: d\n   data: [ {dist} ]\n\
                  image_width: {w}\nimage_height: {h}\n",
                 job = e.job_id,
+                made = e.provenance(),
                 lidar = e.lidar_frame,
                 camera = e.camera_frame,
                 ext = matrix_rows(&m, 4)
@@ -177,6 +202,7 @@ pub fn render(format: ExportFormat, e: &Extrinsic<'_>) -> String {
 mod tests {
     use super::*;
     use glam::DVec3;
+    use xrcal_shared::protocol::{ResultMethod, Uncertainty};
 
     fn sample() -> (RigidTransform, CameraModel) {
         let pose = RigidTransform::from_rotation_vector(
@@ -189,15 +215,29 @@ mod tests {
         )
     }
 
-    fn extrinsic<'a>(pose: RigidTransform, camera: &'a CameraModel) -> Extrinsic<'a> {
+    fn result(pose: RigidTransform) -> JobResult {
+        JobResult {
+            camera_from_lidar: pose.into(),
+            uncertainty: Some(Uncertainty {
+                rotation_deg: 0.25,
+                translation_m: 0.031,
+            }),
+            covariance: None,
+            method: ResultMethod::ManualRefined,
+            refinement: None,
+            anchors: Vec::new(),
+            submitted_by: Some("alice".into()),
+            delivered_at: "2026-12-14T12:00:00Z".into(),
+        }
+    }
+
+    fn extrinsic<'a>(result: &'a JobResult, camera: &'a CameraModel) -> Extrinsic<'a> {
         Extrinsic {
             job_id: "job_1",
             lidar_frame: "velo_link",
             camera_frame: "cam2_optical",
-            camera_from_lidar: pose,
-            uncertainty: None,
+            result,
             camera,
-            delivered_at: "2026-12-14T12:00:00Z",
         }
     }
 
@@ -214,7 +254,8 @@ mod tests {
     #[test]
     fn tf_static_is_the_inverse_and_kitti_the_forward_transform() {
         let (pose, camera) = sample();
-        let e = extrinsic(pose, &camera);
+        let delivered = result(pose);
+        let e = extrinsic(&delivered, &camera);
         let tf = render(ExportFormat::TfStatic, &e);
         assert!(tf.contains("frame_id: velo_link") && tf.contains("child_frame_id: cam2_optical"));
         let t = pose.inverse().translation_m;
@@ -236,6 +277,9 @@ mod tests {
         let back: [[f64; 4]; 4] =
             serde_json::from_value(json["camera_from_lidar"].clone()).unwrap();
         assert_eq!(back, m);
+        assert_eq!(json["method"], "manual+refined");
+        assert_eq!(json["uncertainty"]["rotation_deg"], 0.25);
+        assert_eq!(json["submitted_by"], "alice");
         let cv = render(ExportFormat::OpencvYaml, &e);
         assert!(cv.starts_with("%YAML:1.0") && cv.contains("image_width: 1242"));
         let urdf = render(ExportFormat::Urdf, &e);
@@ -243,5 +287,10 @@ mod tests {
             urdf.contains("<parent link=\"velo_link\"/>")
                 && urdf.contains("<child link=\"cam2_optical\"/>")
         );
+        // The files with comments say how the pose was made.
+        let made = "method manual+refined, uncertainty 0.250 deg / 0.0310 m, submitted by alice";
+        for text in [&tf, &cv, &urdf] {
+            assert!(text.contains(made), "{text}");
+        }
     }
 }

@@ -319,7 +319,8 @@ fn check_log(
     moves
 }
 
-async fn check_delivered(demo: &Demo, final_pose: &Value) {
+/// The vehicle's result is exactly the submitted pose, made as `method` says.
+async fn check_delivered(demo: &Demo, final_pose: &Value, method: &str) {
     let (status, result) = demo
         .server
         .get_json(
@@ -337,6 +338,8 @@ async fn check_delivered(demo: &Demo, final_pose: &Value) {
         matrix(final_pose),
         "the vehicle gets exactly the submitted pose"
     );
+    assert_eq!(result["method"], method, "{result}");
+    assert_eq!(result["submitted_by"], "demo staff", "{result}");
 }
 
 /// The benchmark's numbers (`docs/performance.md`): wasm CPU time per frame, all frames and
@@ -465,10 +468,21 @@ async fn desktop_calibration_in_chromium() {
             |(_, e)| matches!(e, Edit::SetPose { camera_from_lidar } if *camera_from_lidar == pose),
         )
     };
-    assert!(
-        logged_at(&proposal["camera_from_lidar"]).is_some(),
-        "the accepted proposal is logged"
-    );
+    // The panel's Accept (Reject for a refinement that declined to move) answers the proposal
+    // by its id.
+    let proposed: PoseMatrix =
+        serde_json::from_value(proposal["camera_from_lidar"].clone()).unwrap();
+    let answered = log.iter().any(|(_, e)| match e {
+        Edit::AcceptProposal {
+            refine_id,
+            camera_from_lidar,
+        } => *refine_id == proposal["refine_id"] && *camera_from_lidar == proposed,
+        Edit::RejectProposal { refine_id } => {
+            proposal.get("refused").is_some() && *refine_id == proposal["refine_id"]
+        }
+        _ => false,
+    });
+    assert!(answered, "the answered proposal is logged");
     let second_at = logged_at(&second["pose"]).expect("the second device's edit is logged");
     let first_at =
         logged_at(&second["first_after"]).expect("the first's renumbered edit is logged");
@@ -480,7 +494,13 @@ async fn desktop_calibration_in_chromium() {
     let reclaimed_at =
         logged_at(&lost["pose"]).expect("the edit made after the claim was lost is logged");
     assert!(reclaimed_at > first_at);
-    check_delivered(&demo, &report["final"]).await;
+    // The pose was moved by hand after the proposal was taken.
+    let method = if proposal.get("refused").is_some() {
+        "manual"
+    } else {
+        "manual+refined+manual"
+    };
+    check_delivered(&demo, &report["final"], method).await;
 }
 
 #[tokio::test(flavor = "multi_thread")]
@@ -559,7 +579,7 @@ async fn xr_calibration_in_chromium_with_iwer() {
         report["anchor_after_move"]["point_in_lidar"]
     );
     assert!(report["connections"].as_u64().unwrap() >= 2);
-    check_delivered(&demo, &report["final"]).await;
+    check_delivered(&demo, &report["final"], "manual").await;
 }
 
 #[tokio::test(flavor = "multi_thread")]

@@ -323,7 +323,8 @@ async fn same_key_twenty_times_concurrently_makes_one_scan(db: &TestDb) -> anyho
 }
 
 /// `POST /jobs/{id}/refine` queues refinement of the session's pose; the proposal arrives on the
-/// session's WebSocket; accepting it is a pose edit, and submit delivers exactly that.
+/// session's WebSocket; accepting it takes its pose, submit delivers exactly that with how it
+/// was made, and the job's history has every step.
 async fn refinement_reaches_the_session_as_a_proposal(db: &TestDb) -> anyhow::Result<()> {
     let server = TestServer::start(db, |_| {}).await;
     let vehicle = server.token(Role::Vehicle, Some("car-3"), "car 3").await;
@@ -405,12 +406,7 @@ async fn refinement_reaches_the_session_as_a_proposal(db: &TestDb) -> anyhow::Re
     assert_eq!(request["hand_aligned"], start, "{request}");
     assert_eq!(request["anchors"][0]["id"], "a1", "{request}");
 
-    let frame = loop {
-        let frame = session.next().await;
-        if frame.get("proposal").is_some() || frame.get("error").is_some() {
-            break frame;
-        }
-    };
+    let frame = session.next_proposal_or_error().await;
     let proposal = &frame["proposal"];
     assert_eq!(proposal["refine_id"], refine_id.as_str(), "{frame}");
     assert_eq!(proposal["initial"], pinned);
@@ -435,32 +431,200 @@ async fn refinement_reaches_the_session_as_a_proposal(db: &TestDb) -> anyhow::Re
         assert_eq!(proposed, pinned, "a refusal proposes the start: {frame}");
     }
 
-    // Accepting is a pose edit; submit delivers exactly it.
-    session
-        .send(json!({"seq": 4, "edit": {"set_pose": {"camera_from_lidar": proposed}}}))
-        .await;
+    // A proposal edit must name this job's refinement and carry exactly its pose.
+    let wrong_pose = shifted_pose(&proposed, 0.001);
+    for (edit, why) in [
+        (
+            json!({"accept_proposal": {"refine_id": "ref_nope", "camera_from_lidar": proposed}}),
+            "no refinement",
+        ),
+        (
+            json!({"accept_proposal": {"refine_id": refine_id, "camera_from_lidar": wrong_pose}}),
+            "not its proposal",
+        ),
+    ] {
+        session.send(json!({"seq": 4, "edit": edit})).await;
+        let refused = session.next().await;
+        assert_eq!(refused["error"]["code"], "bad_edit", "{why}: {refused}");
+        assert_eq!(session.next().await["state"]["last_seq"], 3, "{why}");
+    }
+    // Accepting takes the proposal's pose (a refusal, which proposes the start, is rejected).
+    let refused = proposal.get("refused").is_some();
+    let answer = if refused {
+        json!({"reject_proposal": {"refine_id": refine_id}})
+    } else {
+        json!({"accept_proposal": {"refine_id": refine_id, "camera_from_lidar": proposed}})
+    };
+    session.send(json!({"seq": 4, "edit": answer})).await;
     assert_eq!(session.next().await, json!({"ack": 4}));
     session.close().await;
     // A reconnect does not offer the proposal again: it was answered by an edit.
     let mut session = server.session(&job_id, &alice).await;
-    assert_eq!(session.next().await["state"]["last_seq"], 4);
+    let state = session.next().await;
+    assert_eq!(state["state"]["last_seq"], 4);
+    assert_eq!(state["state"]["camera_from_lidar"], proposed);
     if let Ok(frame) = tokio::time::timeout(Duration::from_millis(1500), session.next()).await {
         panic!("an answered proposal was offered again: {frame}");
     }
     session.close().await;
-    let (status, _) = server
-        .post(
-            &format!("/api/v1/jobs/{job_id}/submit"),
-            Some(&alice),
-            "application/json",
-            vec![],
-        )
-        .await;
-    assert_eq!(status, 200);
+    assert_eq!(server.job_action(&job_id, "submit", &alice).await.0, 200);
     let (status, result) = server
         .get_json(&format!("/api/v1/jobs/{job_id}/result"), Some(&vehicle))
         .await;
     assert_eq!((status, &result["camera_from_lidar"]), (200, &proposed));
+
+    // The result says how it was made: refined from the person's alignment, with the accepted
+    // proposal's uncertainty and covariance, the refinement, the pin's residual, the submitter.
+    assert_eq!(result["submitted_by"], "alice", "{result}");
+    assert_eq!(result["anchors"][0]["id"], "a1", "{result}");
+    assert!(
+        result["anchors"][0]["residual_px"]
+            .as_f64()
+            .is_some_and(|r| r >= 0.0),
+        "{result}"
+    );
+    if refused {
+        assert_eq!(result["method"], "manual", "{result}");
+        assert_eq!(result["uncertainty"], Value::Null, "{result}");
+    } else {
+        assert_eq!(result["method"], "manual+refined", "{result}");
+        assert_eq!(result["uncertainty"], proposal["uncertainty"], "{result}");
+        assert_eq!(result["covariance"], proposal["covariance"], "{result}");
+        assert_eq!(result["refinement"]["refine_id"], refine_id.as_str());
+        assert_eq!(result["refinement"]["initial"], pinned);
+        assert_eq!(result["refinement"]["anchors"], 1);
+        let sigma = result["covariance"]["rotation_sigma_deg"][0]
+            .as_f64()
+            .unwrap();
+        let variance = result["covariance"]["covariance"][0][0].as_f64().unwrap();
+        assert!((sigma.to_radians().powi(2) - variance).abs() <= 1e-9 * variance.max(1e-12));
+    }
+
+    // The history has every step, in order, each saying who or what.
+    let (_, job) = server
+        .get_json(&format!("/api/v1/jobs/{job_id}"), Some(&alice))
+        .await;
+    let events: Vec<&str> = job["history"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|h| h["event"].as_str().unwrap())
+        .collect();
+    let answered = if refused {
+        "proposal_rejected"
+    } else {
+        "proposal_accepted"
+    };
+    let expected = [
+        "claimed",
+        "refinement_requested",
+        "refinement_proposed",
+        answered,
+        "submitted",
+        "delivered",
+    ];
+    let from_claim = events
+        .iter()
+        .position(|e| *e == "claimed")
+        .expect("a claim in the history");
+    assert_eq!(&events[from_claim..], expected, "{}", job["history"]);
+    let detail = |event: &str| {
+        job["history"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .find(|h| h["event"] == event)
+            .and_then(|h| h["detail"].as_str())
+            .unwrap_or_default()
+            .to_owned()
+    };
+    assert_eq!(
+        detail("refinement_requested"),
+        format!("{refine_id} by alice")
+    );
+    assert!(detail("refinement_proposed").starts_with(&refine_id));
+    assert_eq!(detail(answered), format!("{refine_id} by alice"));
+    assert_eq!(detail("submitted"), "alice");
+    Ok(())
+}
+
+/// A refinement that moves the pose: Refine → Accept → Submit delivers `manual+refined` with
+/// the accepted proposal's uncertainty and covariance. (The refusal path, and the history on
+/// both backends, are in `refinement_reaches_the_session_as_a_proposal`; this needs a scene rich
+/// enough to constrain every direction, so it runs once, on SQLite.)
+#[tokio::test(flavor = "multi_thread", worker_threads = 4)]
+async fn an_accepted_refinement_is_delivered_as_manual_plus_refined() {
+    common::db::run_on(
+        xrcal_server::storage::Backend::Sqlite,
+        "accepted_refinement",
+        accepted_refinement,
+    )
+    .await;
+}
+
+async fn accepted_refinement(db: &TestDb) -> anyhow::Result<()> {
+    use xrcal_shared::pose::PoseMatrix;
+    use xrcal_shared::synth::{LidarPreset, SynthOptions, synthesize};
+
+    let server = TestServer::start(db, |_| {}).await;
+    let vehicle = server.token(Role::Vehicle, Some("car-9"), "car 9").await;
+    let alice = server.token(Role::Staff, None, "alice").await;
+    let synthetic = synthesize(&SynthOptions::new(LidarPreset::Hdl64, 5));
+    let truth = serde_json::to_value(PoseMatrix::from(synthetic.truth[0].camera_from_lidar))?;
+    let bytes = xrcal_server::mcap_write::write_mcap(
+        &synthetic.scan,
+        1_700_000_000_000_000_000,
+        xrcal_server::mcap_write::ChunkCompression::Zstd,
+        std::io::Cursor::new(Vec::new()),
+    )?
+    .into_inner();
+    let (status, upload) = server.upload(&vehicle, bytes, None).await;
+    assert_eq!(status, 201, "{upload}");
+    let job_id = upload["jobs"][0]["job_id"].as_str().unwrap().to_owned();
+    server.wait_meshed(&job_id, &alice).await;
+    assert_eq!(server.job_action(&job_id, "claim", &alice).await.0, 200);
+    // The person aligned it by hand to within a few centimetres.
+    let mut session = server.session(&job_id, &alice).await;
+    session.next().await;
+    let hand = shifted_pose(&truth, 0.03);
+    session
+        .send(json!({"seq": 1, "edit": {"set_pose": {"camera_from_lidar": hand}}}))
+        .await;
+    assert_eq!(session.next().await, json!({"ack": 1}));
+    let (status, queued) = server.job_action(&job_id, "refine", &alice).await;
+    assert_eq!(status, 202, "{queued}");
+    let frame = session.next_proposal_or_error().await;
+    let proposal = &frame["proposal"];
+    assert!(
+        proposal.get("refused").is_none() && proposal["camera_from_lidar"] != hand,
+        "the refinement moves the pose here: {frame}"
+    );
+    let proposed = proposal["camera_from_lidar"].clone();
+    session
+        .send(json!({"seq": 2, "edit": {"accept_proposal": {
+            "refine_id": proposal["refine_id"], "camera_from_lidar": proposed}}}))
+        .await;
+    assert_eq!(session.next().await, json!({"ack": 2}));
+    session.close().await;
+    assert_eq!(server.job_action(&job_id, "submit", &alice).await.0, 200);
+    let (_, result) = server
+        .get_json(&format!("/api/v1/jobs/{job_id}/result"), Some(&vehicle))
+        .await;
+    assert_eq!(result["camera_from_lidar"], proposed);
+    assert_eq!(result["method"], "manual+refined", "{result}");
+    assert_eq!(result["uncertainty"], proposal["uncertainty"], "{result}");
+    assert_eq!(result["covariance"], proposal["covariance"], "{result}");
+    assert_eq!(result["refinement"]["refine_id"], proposal["refine_id"]);
+    assert_eq!(result["refinement"]["initial"], hand);
+    assert_eq!(result["anchors"], json!([]));
+    let sigma = result["covariance"]["rotation_sigma_deg"][0]
+        .as_f64()
+        .unwrap();
+    let variance = result["covariance"]["covariance"][0][0].as_f64().unwrap();
+    assert!(
+        variance > 0.0 && (sigma.to_radians().powi(2) / variance - 1.0).abs() < 1e-9,
+        "σ is the diagonal's root: {result}"
+    );
     Ok(())
 }
 

@@ -19,7 +19,8 @@ use xrcal_server::storage::{
 use xrcal_shared::camera::CameraModel;
 use xrcal_shared::pose::{PoseMatrix, RigidTransform};
 use xrcal_shared::protocol::{
-    Anchor, Edit, JobResult, JobStatus, MeshCounts, SessionModel, Uncertainty, UploadResponse,
+    Anchor, Edit, JobEvent, JobResult, JobStatus, MeshCounts, ResultMethod, SessionModel,
+    Uncertainty, UploadResponse,
 };
 
 crate::backend_tests! {
@@ -127,7 +128,11 @@ fn result_pose() -> JobResult {
             rotation_deg: 0.05,
             translation_m: 0.01,
         }),
-        method: "manual+refined".to_owned(),
+        covariance: None,
+        method: ResultMethod::ManualRefined,
+        refinement: None,
+        anchors: Vec::new(),
+        submitted_by: None,
         delivered_at: "ignored".to_owned(),
     }
 }
@@ -820,9 +825,11 @@ async fn claims_race_expire_renew_and_release(db: &TestDb) -> anyhow::Result<()>
     assert_eq!(released.status, JobStatus::Ready);
     assert_eq!(released.claimed_by, None);
     assert_eq!(released.claim_expires_at_ms, None);
+    let release = released.history.last().unwrap();
     assert_eq!(
-        released.history.last().unwrap().detail.as_deref(),
-        Some("released")
+        (release.event, release.status, release.detail.as_deref()),
+        (JobEvent::Released, JobStatus::Ready, Some("bob")),
+        "the release, by whom"
     );
 
     // Only ready (or claimed) jobs can be claimed.
@@ -1110,7 +1117,12 @@ async fn only_the_holder_submits(db: &TestDb) -> anyhow::Result<()> {
     assert_eq!(record.delivered_at_ms, Some(delivered_at));
     assert_eq!(record.claimed_by, None);
     let result = record.result.clone().unwrap();
-    assert_eq!(result.method, "manual+refined");
+    assert_eq!(result.method, ResultMethod::ManualRefined);
+    assert_eq!(
+        result.submitted_by.as_deref(),
+        Some("alice"),
+        "the holder's name"
+    );
     assert_eq!(
         result.camera_from_lidar,
         PoseMatrix::from(RigidTransform::IDENTITY)

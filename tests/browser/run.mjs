@@ -212,7 +212,8 @@ async function desktop() {
   mark('refinement proposed');
   await page.waitForFunction(() => document.getElementById('proposal').textContent.startsWith('refinement'), null, { timeout: 30000 });
   report.proposal_text = await page.textContent('#proposal');
-  await page.click('#buttons button[data-action=accept]');
+  // A refinement that declined to move can only be dismissed; its pose is the start.
+  await page.click(`#buttons button[data-action=${proposed.proposal.refused ? 'reject' : 'accept'}]`);
   report.after_accept = (await saved(page)).camera_from_lidar;
   mark('proposal accepted');
   await canvas.focus();

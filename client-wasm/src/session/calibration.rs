@@ -156,7 +156,10 @@ impl Calibration {
         let seq = self.model.last_seq() + 1;
         match self.model.apply(seq, edit) {
             Ok(()) => {
-                if !matches!(edit, Edit::Undo {} | Edit::Redo {}) {
+                if !matches!(
+                    edit,
+                    Edit::Undo {} | Edit::Redo {} | Edit::RejectProposal { .. }
+                ) {
                     self.can_undo = true;
                     self.can_redo = false;
                 }
@@ -249,16 +252,25 @@ impl Calibration {
     /// Accepts the proposal on offer: it becomes a pose edit, as it is (not through the
     /// solver: the refinement already had the anchors as a prior).
     pub fn accept_proposal(&mut self) {
+        if self.proposal.as_ref().is_some_and(|p| p.refused.is_some()) {
+            // It declined to move: there is nothing to take (the server refuses that too).
+            return self.reject_proposal();
+        }
         if let Some(proposal) = self.proposal.take() {
-            self.edit(Edit::SetPose {
+            self.edit(Edit::AcceptProposal {
+                refine_id: proposal.refine_id,
                 camera_from_lidar: proposal.camera_from_lidar,
             });
         }
     }
 
-    /// Rejects the proposal on offer.
+    /// Rejects the proposal on offer (the job's history records it).
     pub fn reject_proposal(&mut self) {
-        self.proposal = None;
+        if let Some(proposal) = self.proposal.take() {
+            self.edit(Edit::RejectProposal {
+                refine_id: proposal.refine_id,
+            });
+        }
     }
 
     /// A frame from the server.

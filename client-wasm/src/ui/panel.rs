@@ -136,8 +136,11 @@ impl PanelContent {
             Action::RemoveAnchor,
             Action::Refine,
         ];
-        if proposal.is_some() {
-            buttons.extend([Action::Accept, Action::Reject]);
+        // A refinement that declined to move proposes nothing to take: it can only be dismissed.
+        match &proposal {
+            Some(p) if p.refused.is_none() => buttons.extend([Action::Accept, Action::Reject]),
+            Some(_) => buttons.push(Action::Reject),
+            None => {}
         }
         buttons.extend([Action::Precision, Action::Submit]);
         Self {

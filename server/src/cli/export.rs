@@ -45,10 +45,8 @@ pub(crate) fn run(args: &ExportArgs) -> Result<(), Failure> {
         job_id: &job.job_id,
         lidar_frame: non_empty(&job.frames.lidar_frame).unwrap_or("lidar"),
         camera_frame: non_empty(&job.frames.camera_frame).unwrap_or(&job.camera),
-        camera_from_lidar: result.camera_from_lidar.transform(),
-        uncertainty: result.uncertainty,
+        result: &result,
         camera: &job.camera_model,
-        delivered_at: &result.delivered_at,
     };
     print!("{}", render(args.format, &extrinsic));
     Ok(())

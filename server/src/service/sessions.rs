@@ -10,7 +10,7 @@ use super::claims::check_holder;
 use super::{ApiResult, AppState};
 use crate::auth::Principal;
 use crate::clock::{millis, now_ms};
-use crate::storage::{AppendEdit, JobRecord};
+use crate::storage::{AppendEdit, JobRecord, RefinementState};
 
 /// What a client is told when its claim is gone.
 const CLAIM_LOST: &str = "the claim was lost; claim the job again";
@@ -147,6 +147,14 @@ impl SessionEditor {
                 Some(&self.model),
             ));
         }
+        if let Some(why) = self.unanswerable(&frame.edit).await? {
+            let message = format!("edit {} refused: {why}; it used no seq", frame.seq);
+            return Ok(Reply::refuse(
+                ErrorCode::BadEdit,
+                message,
+                Some(&self.model),
+            ));
+        }
         if let Some(refused) = self.append(&frame).await? {
             return Ok(refused);
         }
@@ -163,6 +171,46 @@ impl SessionEditor {
             reply.close = true;
         }
         Ok(reply)
+    }
+
+    /// Why a proposal edit cannot answer its refinement: none of this job's, not finished with
+    /// a proposal, or (to accept) one that declined to move or a pose that is not exactly its
+    /// proposal. `None` for every other edit.
+    async fn unanswerable(&self, edit: &Edit) -> anyhow::Result<Option<String>> {
+        let Some(refine_id) = edit.answered_refinement() else {
+            return Ok(None);
+        };
+        let refinement = self.state.store.get_refinement(refine_id).await?;
+        let Some(refinement) = refinement.filter(|r| r.job_id == self.job_id) else {
+            return Ok(Some(format!("this job has no refinement '{refine_id}'")));
+        };
+        let Some(proposal) = refinement
+            .proposal
+            .filter(|_| refinement.state == RefinementState::Done)
+        else {
+            return Ok(Some(format!(
+                "refinement {refine_id} is {} and has no proposal",
+                refinement.state.as_str()
+            )));
+        };
+        Ok(match edit {
+            Edit::AcceptProposal {
+                camera_from_lidar, ..
+            } => {
+                if let Some(reason) = &proposal.refused {
+                    Some(format!(
+                        "refinement {refine_id} declined to move ({reason}); there is nothing to accept"
+                    ))
+                } else if *camera_from_lidar != proposal.camera_from_lidar {
+                    Some(format!(
+                        "the pose is not refinement {refine_id}'s proposal; send its camera_from_lidar as it came"
+                    ))
+                } else {
+                    None
+                }
+            }
+            _ => None,
+        })
     }
 
     /// A frame under a number the session holds: a resend after a reconnect is acknowledged

@@ -6,7 +6,7 @@ use anyhow::Context as _;
 use base64::Engine as _;
 use sqlx::any::AnyRow;
 use sqlx::{AnyConnection, AssertSqlSafe};
-use xrcal_shared::protocol::{JobList, JobResult, JobStatus, MeshCounts, StatusChange};
+use xrcal_shared::protocol::{JobEvent, JobList, JobResult, JobStatus, MeshCounts, StatusChange};
 
 use super::{
     ClaimOutcome, JobFilter, JobRecord, Store, StoreError, SubmitOutcome, column, rfc3339_ms,
@@ -341,7 +341,7 @@ impl Store {
         Ok(())
     }
 
-    /// Appends to a job's history.
+    /// Appends the entry of entering `status` to a job's history.
     pub(super) async fn record_event(
         conn: &mut AnyConnection,
         job_id: &str,
@@ -349,14 +349,31 @@ impl Store {
         at_ms: i64,
         detail: Option<&str>,
     ) -> anyhow::Result<()> {
-        sqlx::query("INSERT INTO job_events (job_id, status, at, detail) VALUES ($1, $2, $3, $4)")
-            .bind(job_id)
-            .bind(status.as_str())
-            .bind(at_ms)
-            .bind(detail)
-            .execute(&mut *conn)
-            .await
-            .with_context(|| format!("recording status {} of job {job_id}", status.as_str()))?;
+        let event = JobEvent::entering(status);
+        Self::record_step(conn, job_id, event, status, at_ms, detail).await
+    }
+
+    /// Appends `event` to a job's history; `status` is the job's status after it.
+    pub(super) async fn record_step(
+        conn: &mut AnyConnection,
+        job_id: &str,
+        event: JobEvent,
+        status: JobStatus,
+        at_ms: i64,
+        detail: Option<&str>,
+    ) -> anyhow::Result<()> {
+        sqlx::query(
+            "INSERT INTO job_events (job_id, event, status, at, detail) \
+             VALUES ($1, $2, $3, $4, $5)",
+        )
+        .bind(job_id)
+        .bind(event.as_str())
+        .bind(status.as_str())
+        .bind(at_ms)
+        .bind(detail)
+        .execute(&mut *conn)
+        .await
+        .with_context(|| format!("recording {} of job {job_id}", event.as_str()))?;
         Ok(())
     }
 
@@ -392,7 +409,8 @@ impl Store {
         }
         let params: Vec<String> = (1..=job_ids.len()).map(|i| format!("${i}")).collect();
         let sql = format!(
-            "SELECT job_id, status, at, detail FROM job_events WHERE job_id IN ({}) ORDER BY id",
+            "SELECT job_id, event, status, at, detail FROM job_events WHERE job_id IN ({}) \
+             ORDER BY id",
             params.join(", ")
         );
         let mut query = sqlx::query(AssertSqlSafe(sql));
@@ -548,23 +566,31 @@ impl Store {
         now_ms: i64,
     ) -> anyhow::Result<bool> {
         let (_write_gate, mut tx) = self.begin_write().await?;
-        let done = sqlx::query(
+        let Some(claim) = self.read_claim(&mut tx, job_id).await? else {
+            return Ok(false);
+        };
+        if claim.status != JobStatus::Claimed || claim.claimed_by.as_deref() != Some(token_id) {
+            return Ok(false);
+        }
+        sqlx::query(
             "UPDATE jobs SET status = $1, claimed_by = NULL, claimed_by_name = NULL, \
-             claim_expires_at = NULL, updated_at = $2 \
-             WHERE job_id = $3 AND status = $4 AND claimed_by = $5",
+             claim_expires_at = NULL, updated_at = $2 WHERE job_id = $3",
         )
         .bind(JobStatus::Ready.as_str())
         .bind(now_ms)
         .bind(job_id)
-        .bind(JobStatus::Claimed.as_str())
-        .bind(token_id)
         .execute(&mut *tx)
         .await
         .with_context(|| format!("releasing job {job_id}"))?;
-        if done.rows_affected() != 1 {
-            return Ok(false);
-        }
-        Self::record_event(&mut tx, job_id, JobStatus::Ready, now_ms, Some("released")).await?;
+        Self::record_step(
+            &mut tx,
+            job_id,
+            JobEvent::Released,
+            JobStatus::Ready,
+            now_ms,
+            Some(claim.holder_label()),
+        )
+        .await?;
         self.notify_job(&mut tx, job_id).await?;
         tx.commit()
             .await
@@ -575,7 +601,7 @@ impl Store {
     /// Delivers `result` for a job the caller holds a live claim on, in one transaction: history
     /// `submitted` (by the holder) then `delivered`, the result, `delivered_at`, status
     /// `delivered`, claim cleared. The stored `result.delivered_at` is set from `now_ms`, so it
-    /// always agrees with the record's `delivered_at_ms`.
+    /// always agrees with the record's `delivered_at_ms`, and `submitted_by` names the holder.
     pub async fn submit_job(
         &self,
         job_id: &str,
@@ -593,8 +619,10 @@ impl Store {
         if claim.claimed_by.as_deref() != Some(token_id) || !claim.is_live(now_ms) {
             return Ok(SubmitOutcome::NotHolder);
         }
+        let submitter = claim.holder_label().to_owned();
         let result = JobResult {
             delivered_at: rfc3339_ms(now_ms),
+            submitted_by: Some(submitter.clone()),
             ..result.clone()
         };
         let result_json = serde_json::to_string(&result)
@@ -611,7 +639,6 @@ impl Store {
         .execute(&mut *tx)
         .await
         .with_context(|| format!("storing the result of job {job_id}"))?;
-        let submitter = claim.holder_label().to_owned();
         Self::record_event(
             &mut tx,
             job_id,
@@ -625,7 +652,7 @@ impl Store {
             job_id,
             JobStatus::Delivered,
             now_ms,
-            Some(&result.method),
+            Some(result.method.as_str()),
         )
         .await?;
         self.notify_job(&mut tx, job_id).await?;
@@ -660,7 +687,7 @@ impl ClaimState {
     }
 
     /// How to name the holder to others: their name, else their token id.
-    fn holder_label(&self) -> &str {
+    pub(super) fn holder_label(&self) -> &str {
         self.claimed_by_name
             .as_deref()
             .or(self.claimed_by.as_deref())
@@ -720,9 +747,22 @@ fn json_column<T: serde::de::DeserializeOwned>(
 
 fn change_from_row(row: &AnyRow) -> anyhow::Result<StatusChange> {
     let at: i64 = column(row, "at")?;
+    let status = status_column(row, "status")?;
+    let detail: Option<String> = column(row, "detail")?;
+    let event = match column::<Option<String>>(row, "event")? {
+        Some(name) => {
+            JobEvent::parse(&name).with_context(|| format!("unknown history event '{name}'"))?
+        }
+        // Written before events were recorded: a release was `ready` with this detail.
+        None if status == JobStatus::Ready && detail.as_deref() == Some("released") => {
+            JobEvent::Released
+        }
+        None => JobEvent::entering(status),
+    };
     Ok(StatusChange {
-        status: status_column(row, "status")?,
+        event,
+        status,
         at: rfc3339_ms(at),
-        detail: column(row, "detail")?,
+        detail,
     })
 }

@@ -3,7 +3,7 @@
 
 use anyhow::Context as _;
 
-use xrcal_shared::protocol::Proposal;
+use xrcal_shared::protocol::{JobEvent, Proposal};
 
 use super::{RefineRequest, RefinementRecord, RefinementState, Store, Work, column};
 
@@ -26,6 +26,20 @@ impl Store {
     ) -> anyhow::Result<()> {
         let request_json = serde_json::to_string(request).context("serialising a request")?;
         let (_write_gate, mut tx) = self.begin_write().await?;
+        let claim = self
+            .read_claim(&mut tx, job_id)
+            .await?
+            .with_context(|| format!("job {job_id} vanished while refinement was asked"))?;
+        let detail = format!("{refine_id} by {}", claim.holder_label());
+        Self::record_step(
+            &mut tx,
+            job_id,
+            JobEvent::RefinementRequested,
+            claim.status,
+            now_ms,
+            Some(&detail),
+        )
+        .await?;
         sqlx::query(
             "INSERT INTO refinements (refine_id, job_id, token_id, state, request_json, created_at) \
              VALUES ($1, $2, $3, 'queued', $4, $5)",
@@ -94,6 +108,14 @@ impl Store {
         outcome: Result<&Proposal, &str>,
         now_ms: i64,
     ) -> anyhow::Result<bool> {
+        let detail = match outcome {
+            Ok(proposal) => proposal_summary(proposal),
+            Err(message) => format!("{refine_id}: {message}"),
+        };
+        let event = match outcome {
+            Ok(_) => JobEvent::RefinementProposed,
+            Err(_) => JobEvent::RefinementFailed,
+        };
         let (state, proposal, error) = match outcome {
             Ok(proposal) => (
                 RefinementState::Done,
@@ -118,11 +140,32 @@ impl Store {
         let Some(job_id) = job_id else {
             return Ok(false);
         };
+        let status = self
+            .read_claim(&mut tx, &job_id)
+            .await?
+            .with_context(|| format!("job {job_id} of refinement {refine_id} vanished"))?
+            .status;
+        Self::record_step(&mut tx, &job_id, event, status, now_ms, Some(&detail)).await?;
         self.notify_job(&mut tx, &job_id).await?;
         tx.commit()
             .await
             .with_context(|| format!("committing refinement {refine_id}"))?;
         Ok(true)
+    }
+}
+
+/// A proposal in one line of history: its uncertainty and costs, or why it declined.
+fn proposal_summary(proposal: &Proposal) -> String {
+    match &proposal.refused {
+        Some(reason) => format!("{} declined to move: {reason}", proposal.refine_id),
+        None => format!(
+            "{}: ±{:.2}° / ±{:.1} cm, cost {:.1} → {:.1}",
+            proposal.refine_id,
+            proposal.uncertainty.rotation_deg,
+            proposal.uncertainty.translation_m * 100.0,
+            proposal.cost_initial,
+            proposal.cost_final
+        ),
     }
 }
 

@@ -1,7 +1,7 @@
 //! The durable edit logs of calibration sessions.
 
 use anyhow::Context as _;
-use xrcal_shared::protocol::Edit;
+use xrcal_shared::protocol::{Edit, JobEvent};
 
 use super::{AppendEdit, SessionLog, Store, column, to_i64, u64_column};
 
@@ -53,10 +53,10 @@ impl Store {
         let (_write_gate, mut tx) = self.begin_write().await?;
         // The job row is locked first (PostgreSQL), which also serialises appends to one
         // session: the claim cannot change, and no other append can slip in, before commit.
-        let claim = self.read_claim(&mut tx, job_id).await?;
-        if !claim.is_some_and(|c| c.is_held_by(token_id, now_ms)) {
-            return Ok(AppendEdit::NotHolder);
-        }
+        let claim = match self.read_claim(&mut tx, job_id).await? {
+            Some(claim) if claim.is_held_by(token_id, now_ms) => claim,
+            _ => return Ok(AppendEdit::NotHolder),
+        };
         let last_seq: Option<i64> =
             sqlx::query_scalar("SELECT last_seq FROM sessions WHERE job_id = $1")
                 .bind(job_id)
@@ -101,6 +101,15 @@ impl Store {
         .execute(&mut *tx)
         .await
         .with_context(|| format!("storing the session state of job {job_id}"))?;
+        let answered = match edit {
+            Edit::AcceptProposal { refine_id, .. } => Some((JobEvent::ProposalAccepted, refine_id)),
+            Edit::RejectProposal { refine_id } => Some((JobEvent::ProposalRejected, refine_id)),
+            _ => None,
+        };
+        if let Some((event, refine_id)) = answered {
+            let detail = format!("{refine_id} by {}", claim.holder_label());
+            Self::record_step(&mut tx, job_id, event, claim.status, now_ms, Some(&detail)).await?;
+        }
         tx.commit()
             .await
             .with_context(|| format!("committing edit {seq} of job {job_id}"))?;

@@ -2,7 +2,7 @@
 //! reaches the session (the person accepts it as a pose edit, or ignores it).
 
 use xrcal_shared::pose::PoseMatrix;
-use xrcal_shared::protocol::Proposal;
+use xrcal_shared::protocol::{PoseCovariance, Proposal};
 use xrcal_shared::refine::{RefineInput, RefineOptions, refine};
 use xrcal_shared::scan::ScanLimits;
 
@@ -68,6 +68,7 @@ pub async fn run(state: &AppState, refine_id: &str) -> Result<(), WorkError> {
             cost_initial: outcome.cost_initial,
             cost_final: outcome.cost_final,
             uncertainty: outcome.uncertainty,
+            covariance: Some(PoseCovariance::from_covariance(outcome.covariance)),
             refused: outcome.refused,
         })
     })

@@ -130,6 +130,13 @@ impl TestServer {
         (status, response.json().await.unwrap_or(Value::Null))
     }
 
+    /// `POST /api/v1/jobs/{job_id}/{action}` with no body (`claim`, `refine`, `submit`, …).
+    pub async fn job_action(&self, job_id: &str, action: &str, token: &str) -> (u16, Value) {
+        let path = format!("/api/v1/jobs/{job_id}/{action}");
+        self.post(&path, Some(token), "application/json", vec![])
+            .await
+    }
+
     /// Uploads a scan with an optional idempotency key.
     pub async fn upload(&self, token: &str, scan: Vec<u8>, key: Option<&str>) -> (u16, Value) {
         let mut request = self
@@ -206,6 +213,16 @@ impl Session {
                 .unwrap();
             if let Message::Text(text) = message {
                 return serde_json::from_str(text.as_str()).unwrap();
+            }
+        }
+    }
+
+    /// The next `proposal` or `error` frame, skipping others (acks, states).
+    pub async fn next_proposal_or_error(&mut self) -> Value {
+        loop {
+            let frame = self.next().await;
+            if frame.get("proposal").is_some() || frame.get("error").is_some() {
+                return frame;
             }
         }
     }

@@ -3,12 +3,16 @@
 //! the routes; the session state machine both sides replay.
 
 mod error_code;
+mod provenance;
 pub mod routes;
 mod session_model;
 
 use serde::{Deserialize, Serialize};
 
 pub use error_code::ErrorCode;
+pub use provenance::{
+    AnchorResidual, JobEvent, PoseCovariance, PoseSource, RefinementUsed, ResultMethod,
+};
 pub use session_model::{
     EditError, MAX_ANCHOR_ID_CHARS, MAX_ANCHOR_PIXEL, MAX_ANCHOR_RANGE_M, MAX_ANCHORS,
     MAX_POSE_TRANSLATION_M, SessionModel, check_pose,
@@ -100,6 +104,32 @@ pub enum Edit {
     Undo {},
     /// Re-applies the most recently undone edit.
     Redo {},
+    /// Takes the refinement's proposal: the pose becomes its `camera_from_lidar` (undoable, like
+    /// `set_pose`), and the result remembers that it was refined.
+    AcceptProposal {
+        /// The proposal's refinement.
+        refine_id: String,
+        /// Exactly the proposal's `camera_from_lidar` (the server checks).
+        camera_from_lidar: PoseMatrix,
+    },
+    /// Declines the refinement's proposal: nothing changes but the job's history (and undo
+    /// skips it).
+    RejectProposal {
+        /// The proposal's refinement.
+        refine_id: String,
+    },
+}
+
+impl Edit {
+    /// The refinement a proposal edit answers, for the others `None`.
+    pub fn answered_refinement(&self) -> Option<&str> {
+        match self {
+            Edit::AcceptProposal { refine_id, .. } | Edit::RejectProposal { refine_id } => {
+                Some(refine_id)
+            }
+            _ => None,
+        }
+    }
 }
 
 /// Client → server frame: `{"seq": N, "edit": {...}}`.
@@ -162,6 +192,10 @@ pub struct Proposal {
     pub cost_final: f64,
     /// Estimated uncertainty of the refined pose.
     pub uncertainty: Uncertainty,
+    /// Its per-axis standard deviations and covariance (absent in proposals stored before
+    /// they were recorded).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub covariance: Option<PoseCovariance>,
     /// Why the refinement declined to move (the scene does not constrain a direction, too few
     /// edges in view, …); `camera_from_lidar` is then the start.
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -201,27 +235,43 @@ pub struct MeshCounts {
     pub triangles: u64,
 }
 
-/// One entry of a job's history.
+/// One entry of a job's history: a step of its life (a status it entered, or what happened in
+/// its session).
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
 pub struct StatusChange {
-    /// The status entered.
+    /// What happened.
+    pub event: JobEvent,
+    /// The job's status after it.
     pub status: JobStatus,
     /// When, RFC 3339.
     pub at: String,
-    /// Why (for `failed`) or by whom.
+    /// Why (for `failed`), by whom, or which refinement with what outcome.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub detail: Option<String>,
 }
 
-/// The delivered extrinsic.
+/// The delivered extrinsic and how it was made.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct JobResult {
     /// Maps lidar points into the camera optical frame (x right, y down, z forward).
     pub camera_from_lidar: PoseMatrix,
-    /// Uncertainty when refinement estimated one.
+    /// Uncertainty of the delivered pose, where the refinement that made it estimated one.
     pub uncertainty: Option<Uncertainty>,
-    /// `manual` or `manual+refined`.
-    pub method: String,
+    /// Per-axis standard deviations and the covariance, with `uncertainty`.
+    #[serde(default)]
+    pub covariance: Option<PoseCovariance>,
+    /// How the pose was made.
+    pub method: ResultMethod,
+    /// The refinement whose proposal the delivered pose is, or (for
+    /// [`ResultMethod::ManualRefinedManual`]) the last one accepted before the hand edits.
+    #[serde(default)]
+    pub refinement: Option<RefinementUsed>,
+    /// The session's anchors, each with its reprojection error at the delivered pose.
+    #[serde(default)]
+    pub anchors: Vec<AnchorResidual>,
+    /// Who submitted it (the claim holder's name).
+    #[serde(default)]
+    pub submitted_by: Option<String>,
     /// When it was delivered, RFC 3339.
     pub delivered_at: String,
 }

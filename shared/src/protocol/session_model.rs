@@ -1,7 +1,7 @@
 //! The session's edit/undo/redo state machine, which the server (replaying its durable edit
 //! log) and the client (mirroring it) run alike.
 
-use super::{Anchor, Edit, SessionSnapshot};
+use super::{Anchor, Edit, PoseSource, SessionSnapshot};
 use crate::pose::PoseMatrix;
 
 /// Why an edit cannot be applied.
@@ -111,6 +111,10 @@ struct Content {
     anchors: Vec<Anchor>,
     /// The pose of the last state without anchors (see [`SessionModel::hand_aligned`]).
     hand_aligned: PoseMatrix,
+    /// Where `camera_from_lidar` came from.
+    source: PoseSource,
+    /// The refinement last accepted on the way to this state.
+    last_accepted: Option<String>,
 }
 
 /// A session's state machine: applies edits (with undo and redo) exactly the same way on the
@@ -131,6 +135,8 @@ impl SessionModel {
                 camera_from_lidar: initial,
                 anchors: Vec::new(),
                 hand_aligned: initial,
+                source: PoseSource::Initial,
+                last_accepted: None,
             },
             undo_stack: Vec::new(),
             redo_stack: Vec::new(),
@@ -156,6 +162,17 @@ impl SessionModel {
     /// know it and gives the current pose.
     pub fn hand_aligned(&self) -> PoseMatrix {
         self.current.hand_aligned
+    }
+
+    /// Where the current pose came from: the vehicle's guess, the hand, or an accepted
+    /// proposal. A model built [`Self::from_snapshot`] does not know and says the hand.
+    pub fn pose_source(&self) -> &PoseSource {
+        &self.current.source
+    }
+
+    /// The refinement whose proposal was last accepted on the way to the current state.
+    pub fn last_accepted(&self) -> Option<&str> {
+        self.current.last_accepted.as_deref()
     }
 
     /// The last applied `seq`.
@@ -193,9 +210,23 @@ impl SessionModel {
                 }
                 return Ok(());
             }
+            // Declining a proposal changes no state, so undo and redo pass over it.
+            Edit::RejectProposal { .. } => return Ok(()),
             Edit::SetPose { camera_from_lidar } => {
                 check_pose(camera_from_lidar)?;
                 next.camera_from_lidar = *camera_from_lidar;
+                next.source = PoseSource::Hand;
+            }
+            Edit::AcceptProposal {
+                refine_id,
+                camera_from_lidar,
+            } => {
+                check_pose(camera_from_lidar)?;
+                next.camera_from_lidar = *camera_from_lidar;
+                next.source = PoseSource::Proposal {
+                    refine_id: refine_id.clone(),
+                };
+                next.last_accepted = Some(refine_id.clone());
             }
             Edit::AddAnchor(anchor) => {
                 check_anchor(anchor)?;
@@ -242,6 +273,8 @@ impl SessionModel {
                 camera_from_lidar: snapshot.camera_from_lidar,
                 anchors: snapshot.anchors.clone(),
                 hand_aligned: snapshot.camera_from_lidar,
+                source: PoseSource::Hand,
+                last_accepted: None,
             },
             undo_stack: Vec::new(),
             redo_stack: Vec::new(),
@@ -364,6 +397,76 @@ mod tests {
             0.0,
             "undo stops at the initial pose"
         );
+    }
+
+    #[test]
+    fn the_pose_source_follows_accepts_hand_edits_undo_and_redo() {
+        let mut model = SessionModel::new(pose(0.0));
+        assert_eq!(model.pose_source(), &PoseSource::Initial);
+        model
+            .apply(
+                1,
+                &Edit::SetPose {
+                    camera_from_lidar: pose(1.0),
+                },
+            )
+            .unwrap();
+        assert_eq!(model.pose_source(), &PoseSource::Hand);
+        let accept = Edit::AcceptProposal {
+            refine_id: "ref_a".into(),
+            camera_from_lidar: pose(2.0),
+        };
+        model.apply(2, &accept).unwrap();
+        let from_a = PoseSource::Proposal {
+            refine_id: "ref_a".into(),
+        };
+        assert_eq!(model.pose_source(), &from_a);
+        assert_eq!(model.camera_from_lidar(), pose(2.0));
+        // A rejection changes nothing, and undo passes over it to the accept.
+        let before = model.snapshot();
+        model
+            .apply(
+                3,
+                &Edit::RejectProposal {
+                    refine_id: "ref_b".into(),
+                },
+            )
+            .unwrap();
+        assert_eq!(model.last_seq(), 3);
+        assert_eq!(
+            (
+                model.camera_from_lidar(),
+                model.snapshot().can_undo,
+                model.snapshot().can_redo
+            ),
+            (before.camera_from_lidar, before.can_undo, before.can_redo)
+        );
+        model
+            .apply(
+                4,
+                &Edit::SetPose {
+                    camera_from_lidar: pose(2.5),
+                },
+            )
+            .unwrap();
+        assert_eq!(model.pose_source(), &PoseSource::Hand);
+        assert_eq!(model.last_accepted(), Some("ref_a"));
+        model.apply(5, &Edit::Undo {}).unwrap();
+        assert_eq!(model.pose_source(), &from_a);
+        model.apply(6, &Edit::Undo {}).unwrap();
+        assert_eq!(model.pose_source(), &PoseSource::Hand);
+        assert_eq!(model.last_accepted(), None, "undoing the accept forgets it");
+        model.apply(7, &Edit::Redo {}).unwrap();
+        assert_eq!(model.pose_source(), &from_a);
+        // An accepted pose is held to the same bound as any pose.
+        let far = Edit::AcceptProposal {
+            refine_id: "ref_c".into(),
+            camera_from_lidar: pose(1e3),
+        };
+        assert!(matches!(
+            model.apply(8, &far),
+            Err(EditError::PoseTooFar { .. })
+        ));
     }
 
     #[test]

@@ -214,6 +214,10 @@ pub struct RefineOutcome {
     pub uncertainty: Uncertainty,
     /// Per-axis standard deviations and observability.
     pub axes: Vec<AxisReport>,
+    /// The covariance behind `uncertainty` and `axes`, of the camera-frame motion
+    /// `camera_from_lidar · truth⁻¹` (rotation vector in radians, then translation in metres):
+    /// the start's prior for a refusal.
+    pub covariance: [[f64; 6]; 6],
     /// Why the refinement refused, if it did (the pose is then the start).
     pub refused: Option<String>,
     /// Things worth knowing (axes held, the cost not improving, …).
