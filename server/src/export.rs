@@ -7,8 +7,11 @@ use xrcal_shared::camera::CameraModel;
 use xrcal_shared::pose::RigidTransform;
 use xrcal_shared::protocol::JobResult;
 
-/// The export formats of `xrcal export`.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+/// The export formats of `xrcal export` and `GET /jobs/{id}/export?format=`.
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, serde::Deserialize, utoipa::ToSchema,
+)]
+#[serde(rename_all = "kebab-case")]
 pub enum ExportFormat {
     /// `{"camera_from_lidar": [[4×4]], …}`.
     Json,
@@ -20,6 +23,61 @@ pub enum ExportFormat {
     OpencvYaml,
     /// KITTI `calib.txt` lines (`P2`, `R0_rect`, `Tr_velo_to_cam`).
     Kitti,
+}
+
+impl ExportFormat {
+    /// Every format.
+    pub const ALL: [ExportFormat; 5] = [
+        ExportFormat::Json,
+        ExportFormat::TfStatic,
+        ExportFormat::Urdf,
+        ExportFormat::OpencvYaml,
+        ExportFormat::Kitti,
+    ];
+
+    /// The name in `?format=` and `--format`.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            ExportFormat::Json => "json",
+            ExportFormat::TfStatic => "tf-static",
+            ExportFormat::Urdf => "urdf",
+            ExportFormat::OpencvYaml => "opencv-yaml",
+            ExportFormat::Kitti => "kitti",
+        }
+    }
+
+    /// Its media type.
+    pub fn media_type(self) -> &'static str {
+        match self {
+            ExportFormat::Json => "application/json",
+            ExportFormat::TfStatic | ExportFormat::OpencvYaml => "application/yaml",
+            ExportFormat::Urdf => "application/xml",
+            ExportFormat::Kitti => "text/plain; charset=utf-8",
+        }
+    }
+
+    /// The file name of job `job_id`'s export: the id (which holds the camera's name, from the
+    /// scan) with anything but `A–Z a–z 0–9 . _ -` replaced, so it is safe in a header.
+    pub fn file_name(self, job_id: &str) -> String {
+        let job_id: String = job_id
+            .chars()
+            .map(|c| {
+                if c.is_ascii_alphanumeric() || matches!(c, '.' | '_' | '-') {
+                    c
+                } else {
+                    '_'
+                }
+            })
+            .collect();
+        let suffix = match self {
+            ExportFormat::Json => ".json",
+            ExportFormat::TfStatic => "-tf_static.yaml",
+            ExportFormat::Urdf => ".urdf",
+            ExportFormat::OpencvYaml => "-opencv.yaml",
+            ExportFormat::Kitti => "-calib.txt",
+        };
+        format!("{job_id}{suffix}")
+    }
 }
 
 /// Everything an export needs.
@@ -238,6 +296,21 @@ mod tests {
             camera_frame: "cam2_optical",
             result,
             camera,
+        }
+    }
+
+    #[test]
+    fn file_names_are_safe_and_say_the_format() {
+        assert_eq!(
+            ExportFormat::Kitti.file_name("job_1-cam \"front\"/x"),
+            "job_1-cam__front__x-calib.txt"
+        );
+        for format in ExportFormat::ALL {
+            let parsed: ExportFormat =
+                serde_json::from_value(serde_json::json!(format.as_str())).unwrap();
+            assert_eq!(parsed, format);
+            let by_clap = <ExportFormat as clap::ValueEnum>::from_str(format.as_str(), false);
+            assert_eq!(by_clap, Ok(format), "the CLI and the query use one name");
         }
     }
 

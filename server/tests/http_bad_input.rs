@@ -255,6 +255,7 @@ async fn bad_requests_are_refused_and_store_nothing(db: &TestDb) -> anyhow::Resu
         ("POST", format!("/api/v1/jobs/{job_id}/submit")),
         ("GET", format!("/api/v1/jobs/{job_id}/result")),
         ("GET", format!("/api/v1/jobs/{job_id}/overlay.png")),
+        ("GET", format!("/api/v1/jobs/{job_id}/export?format=json")),
     ];
     for (method, path) in &job_routes {
         for (who, token, status, expected_code) in [

@@ -11,6 +11,7 @@ use std::time::Duration;
 use common::db::TestDb;
 use common::server::{TestServer, shifted_pose, synthetic_scan_bytes};
 use serde_json::{Value, json};
+use xrcal_server::export::ExportFormat;
 use xrcal_server::storage::Role;
 
 async fn full_flow(db: &TestDb) -> anyhow::Result<()> {
@@ -249,6 +250,85 @@ async fn full_flow(db: &TestDb) -> anyhow::Result<()> {
         .await;
     assert_eq!((status, pending["status"].as_str()), (202, Some("ready")));
 
+    // Every export over HTTP, for the vehicle and an operator: its type, its file name, the
+    // delivered pose inside; `xrcal export --server` prints the same bytes.
+    for format in ExportFormat::ALL {
+        let path = format!("/api/v1/jobs/{other}/export?format={}", format.as_str());
+        for token in [&vehicle, &operator] {
+            let response = server
+                .http
+                .get(format!("{}{path}", server.base))
+                .bearer_auth(token)
+                .send()
+                .await?;
+            assert_eq!(response.status(), 200, "{path}");
+            let header = |name: &str| {
+                response.headers()[name]
+                    .to_str()
+                    .map(str::to_owned)
+                    .unwrap_or_default()
+            };
+            assert_eq!(header("content-type"), format.media_type());
+            assert_eq!(
+                header("content-disposition"),
+                format!("attachment; filename=\"{}\"", format.file_name(&other))
+            );
+            let text = response.text().await?;
+            // KITTI's calib file has no comments.
+            if format != ExportFormat::Kitti {
+                assert!(
+                    text.contains("method manual") || text.contains("\"method\": \"manual\""),
+                    "{path} says how it was made: {text}"
+                );
+            }
+            if format == ExportFormat::Json {
+                let json: Value = serde_json::from_str(&text)?;
+                let matrix =
+                    |v: &Value| -> [[f64; 4]; 4] { serde_json::from_value(v.clone()).unwrap() };
+                assert_eq!(matrix(&json["camera_from_lidar"]), matrix(&pose));
+                assert_eq!(json["submitted_by"], "bob", "{json}");
+            }
+            if token == &operator {
+                let cli = tokio::process::Command::new(env!("CARGO_BIN_EXE_xrcal"))
+                    .args(["export", &other, "--format", format.as_str(), "--server"])
+                    .arg(&server.base)
+                    .env("XRCAL_TOKEN", &operator)
+                    .output()
+                    .await?;
+                assert!(
+                    cli.status.success(),
+                    "{}",
+                    String::from_utf8_lossy(&cli.stderr)
+                );
+                assert_eq!(
+                    String::from_utf8(cli.stdout)?,
+                    text,
+                    "xrcal export --server"
+                );
+            }
+        }
+    }
+    for (path, status, code) in [
+        (
+            format!("/api/v1/jobs/{}/export?format=json", jobs[2]),
+            409,
+            "not_delivered",
+        ),
+        (
+            format!("/api/v1/jobs/{other}/export?format=yaml"),
+            400,
+            "bad_query",
+        ),
+        (format!("/api/v1/jobs/{other}/export"), 400, "bad_query"),
+    ] {
+        let (got, body) = server.get_json(&path, Some(&operator)).await;
+        assert_eq!(
+            (got, &body["error"]["code"]),
+            (status, &json!(code)),
+            "{path}: {body}"
+        );
+    }
+
     // Operators see overlays; the service reports itself.
     let (status, png) = server
         .get(
@@ -290,6 +370,7 @@ async fn openapi_lists_every_route(db: &TestDb) -> anyhow::Result<()> {
         "/api/v1/jobs/{id}/submit",
         "/api/v1/jobs/{id}/result",
         "/api/v1/jobs/{id}/overlay.png",
+        "/api/v1/jobs/{id}/export",
         "/healthz",
         "/readyz",
         "/metrics",

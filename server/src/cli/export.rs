@@ -1,10 +1,14 @@
-//! `xrcal export JOB_ID --format json|tf-static|urdf|opencv-yaml|kitti [--database URL]`.
+//! `xrcal export JOB_ID --format json|tf-static|urdf|opencv-yaml|kitti` from a server
+//! (`--server URL`, a token in `--token` or `XRCAL_TOKEN`: `GET /jobs/{id}/export`), or from the
+//! database itself (`--database URL`, the default without `--server`).
 
-use xrcal_shared::protocol::JobStatus;
+use xrcal_shared::protocol::ApiError;
+use xrcal_shared::protocol::routes::{JobEndpoint, Route};
 
 use super::Failure;
 use crate::config::DEFAULT_DATABASE_URL;
-use crate::export::{ExportFormat, Extrinsic, render};
+use crate::export::ExportFormat;
+use crate::service::exports::export_job;
 use crate::storage::Store;
 
 #[derive(Debug, clap::Args)]
@@ -14,44 +18,74 @@ pub(crate) struct ExportArgs {
     /// Output format.
     #[arg(long, value_enum)]
     format: ExportFormat,
+    /// Ask this server, e.g. http://127.0.0.1:8080 (no database access needed).
+    #[arg(long, conflicts_with = "database")]
+    server: Option<String>,
+    /// A token that sees the job (with `--server`).
+    #[arg(long, env = "XRCAL_TOKEN", hide_env_values = true)]
+    token: Option<String>,
     /// sqlite://PATH or postgres://… (default: XRCAL_DATABASE_URL or sqlite://xrcal-data/xrcal.db).
     #[arg(long)]
     database: Option<String>,
 }
 
 pub(crate) fn run(args: &ExportArgs) -> Result<(), Failure> {
+    let runtime =
+        tokio::runtime::Runtime::new().map_err(|e| Failure::internal(&e.into(), false))?;
+    let text = match &args.server {
+        Some(server) => runtime.block_on(from_server(args, server))?,
+        None => runtime.block_on(from_database(args))?,
+    };
+    print!("{text}");
+    Ok(())
+}
+
+async fn from_server(args: &ExportArgs, server: &str) -> Result<String, Failure> {
+    let token = args
+        .token
+        .as_deref()
+        .ok_or_else(|| Failure::usage("--server needs a token: --token or XRCAL_TOKEN"))?;
+    let url = format!(
+        "{}{}?format={}",
+        server.trim_end_matches('/'),
+        Route::JobPart(&args.job_id, JobEndpoint::Export).path(),
+        args.format.as_str()
+    );
+    let response = reqwest::Client::new()
+        .get(&url)
+        .bearer_auth(token)
+        .send()
+        .await
+        .map_err(|e| Failure::refused(format!("{url}: {e}")))?;
+    let status = response.status();
+    if status.is_success() {
+        return response
+            .text()
+            .await
+            .map_err(|e| Failure::internal(&e.into(), false));
+    }
+    let (code, message) = match response.json::<ApiError>().await {
+        Ok(body) => (body.error.code.as_str().to_owned(), body.error.message),
+        Err(_) => ("refused".to_owned(), "no message".to_owned()),
+    };
+    let message = format!("the server answered {status} ({code}): {message}");
+    Err(match status.as_u16() {
+        404 | 409 => Failure::not_found(message),
+        _ => Failure::refused(message),
+    })
+}
+
+async fn from_database(args: &ExportArgs) -> Result<String, Failure> {
     let url = args
         .database
         .clone()
         .or_else(|| std::env::var("XRCAL_DATABASE_URL").ok())
         .unwrap_or_else(|| DEFAULT_DATABASE_URL.to_owned());
-    let runtime =
-        tokio::runtime::Runtime::new().map_err(|e| Failure::internal(&e.into(), false))?;
-    let job = runtime
-        .block_on(async { Store::connect(&url).await?.get_job(&args.job_id).await })
+    let job = async { Store::connect(&url).await?.get_job(&args.job_id).await }
+        .await
         .map_err(|e| Failure::internal(&e, false))?
         .ok_or_else(|| Failure::not_found(format!("no job {} in {url}", args.job_id)))?;
-    let result = match (&job.result, job.status) {
-        (Some(result), JobStatus::Delivered) => result.clone(),
-        _ => {
-            return Err(Failure::not_found(format!(
-                "job {} is {}, not delivered yet",
-                job.job_id,
-                job.status.as_str()
-            )));
-        }
-    };
-    let extrinsic = Extrinsic {
-        job_id: &job.job_id,
-        lidar_frame: non_empty(&job.frames.lidar_frame).unwrap_or("lidar"),
-        camera_frame: non_empty(&job.frames.camera_frame).unwrap_or(&job.camera),
-        result: &result,
-        camera: &job.camera_model,
-    };
-    print!("{}", render(args.format, &extrinsic));
-    Ok(())
-}
-
-fn non_empty(text: &str) -> Option<&str> {
-    (!text.is_empty()).then_some(text)
+    export_job(&job, args.format)
+        .map(|file| file.text)
+        .map_err(|e| Failure::not_found(e.body().message))
 }

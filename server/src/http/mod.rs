@@ -21,6 +21,7 @@ use crate::service::{AppError, AppState};
 mod assets;
 mod claims;
 mod error;
+mod export;
 pub mod extract;
 mod health;
 mod jobs;
@@ -79,6 +80,7 @@ fn api_routes() -> (Router<AppState>, utoipa::openapi::OpenApi) {
         .routes(routes!(submit::submit))
         .routes(routes!(result::get_result))
         .routes(routes!(overlay::get_overlay))
+        .routes(routes!(export::get_export))
         .routes(routes!(health::openapi_json));
     let (router, mut doc) = OpenApiRouter::with_openapi(ApiDoc::openapi())
         .nest("/api/v1", api)

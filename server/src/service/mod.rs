@@ -5,6 +5,7 @@
 pub mod access;
 pub mod claims;
 pub mod error;
+pub mod exports;
 pub mod overlays;
 pub mod refinements;
 pub mod scans;

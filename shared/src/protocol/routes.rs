@@ -30,11 +30,13 @@ pub enum JobEndpoint {
     Result,
     /// `overlay.png`: lidar points over the image.
     Overlay,
+    /// `export`: the delivered extrinsic as a file.
+    Export,
 }
 
 impl JobEndpoint {
     /// Every endpoint.
-    pub const ALL: [JobEndpoint; 11] = [
+    pub const ALL: [JobEndpoint; 12] = [
         JobEndpoint::Mesh,
         JobEndpoint::Image,
         JobEndpoint::Camera,
@@ -46,6 +48,7 @@ impl JobEndpoint {
         JobEndpoint::Submit,
         JobEndpoint::Result,
         JobEndpoint::Overlay,
+        JobEndpoint::Export,
     ];
 
     /// The last path segment.
@@ -62,6 +65,7 @@ impl JobEndpoint {
             JobEndpoint::Submit => "submit",
             JobEndpoint::Result => "result",
             JobEndpoint::Overlay => "overlay.png",
+            JobEndpoint::Export => "export",
         }
     }
 }
