@@ -223,15 +223,21 @@ async fn issue_tokens(database_url: &str, vehicles: usize) -> anyhow::Result<Tok
     let store = Store::connect(database_url).await?;
     let now = xrcal_server::clock::now_ms();
     let staff =
-        xrcal_server::auth::issue_token(&store, Role::Staff, None, Some("load".into()), now)
+        xrcal_server::auth::issue_token(&store, Role::Staff, None, Some("load".into()), None, now)
             .await?
             .secret;
     let mut tokens = Vec::new();
     for v in 0..vehicles {
         let id = format!("load-car-{v:03}");
-        let token =
-            xrcal_server::auth::issue_token(&store, Role::Vehicle, Some(id.clone()), None, now)
-                .await?;
+        let token = xrcal_server::auth::issue_token(
+            &store,
+            Role::Vehicle,
+            Some(id.clone()),
+            None,
+            None,
+            now,
+        )
+        .await?;
         tokens.push(token.secret);
     }
     store.close().await;

@@ -3,6 +3,7 @@
 use sha2::{Digest, Sha256};
 
 use crate::ids::random_text;
+use crate::storage::rfc3339_ms;
 use crate::storage::{NewToken, Role, Store, TokenRecord};
 
 /// Every token starts with this, so a leaked one is easy to find in a scan of code or logs.
@@ -58,14 +59,18 @@ pub struct IssuedToken {
     pub token_id: String,
 }
 
-/// Makes and stores a token.
+/// Makes and stores a token, valid until `expires_at_ms` (`None`: until revoked).
 pub async fn issue_token(
     store: &Store,
     role: Role,
     vehicle_id: Option<String>,
     name: Option<String>,
+    expires_at_ms: Option<i64>,
     now_ms: i64,
 ) -> anyhow::Result<IssuedToken> {
+    if expires_at_ms.is_some_and(|at| at <= now_ms) {
+        anyhow::bail!("the token would expire before it is made; give a positive --expires-in");
+    }
     if role == Role::Vehicle && vehicle_id.as_deref().is_none_or(str::is_empty) {
         anyhow::bail!("a vehicle token needs --vehicle ID");
     }
@@ -86,25 +91,122 @@ pub async fn issue_token(
             vehicle_id,
             name,
             created_at_ms: now_ms,
+            expires_at_ms,
         })
         .await?;
     Ok(IssuedToken { secret, token_id })
 }
 
-/// Looks a bearer secret up; `None` for unknown tokens.
-pub async fn authenticate(store: &Store, secret: &str) -> anyhow::Result<Option<Principal>> {
-    if !secret.starts_with(TOKEN_PREFIX) || secret.len() > 200 {
-        return Ok(None);
+/// Why a bearer secret does not let its caller in.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Refusal {
+    /// Not a token of this server.
+    Unknown,
+    /// Past its expiry.
+    Expired {
+        /// When it expired.
+        at_ms: i64,
+    },
+    /// Revoked by an administrator.
+    Revoked {
+        /// When.
+        at_ms: i64,
+    },
+}
+
+impl Refusal {
+    /// What the caller is told (the secret itself is never repeated).
+    pub fn message(self) -> String {
+        let new_one = "ask an administrator for a new one (`xrcal admin create-token`)";
+        match self {
+            Refusal::Unknown => "send a valid token as 'Authorization: Bearer <token>' (make one \
+                                 with `xrcal admin create-token`)"
+                .to_owned(),
+            Refusal::Expired { at_ms } => {
+                format!("this token expired at {}; {new_one}", rfc3339_ms(at_ms))
+            }
+            Refusal::Revoked { at_ms } => {
+                format!("this token was revoked at {}; {new_one}", rfc3339_ms(at_ms))
+            }
+        }
     }
-    Ok(store
-        .find_token(&hash_token(secret))
-        .await?
-        .map(Principal::from_record))
+}
+
+/// Whether a stored token works at `now_ms`.
+pub fn check_live(record: &TokenRecord, now_ms: i64) -> Result<(), Refusal> {
+    if let Some(at_ms) = record.revoked_at_ms {
+        return Err(Refusal::Revoked { at_ms });
+    }
+    match record.expires_at_ms {
+        Some(at_ms) if at_ms <= now_ms => Err(Refusal::Expired { at_ms }),
+        _ => Ok(()),
+    }
+}
+
+/// Looks a bearer secret up and checks it still works at `now_ms`.
+pub async fn authenticate(
+    store: &Store,
+    secret: &str,
+    now_ms: i64,
+) -> anyhow::Result<Result<Principal, Refusal>> {
+    if !secret.starts_with(TOKEN_PREFIX) || secret.len() > 200 {
+        return Ok(Err(Refusal::Unknown));
+    }
+    let Some(record) = store.find_token(&hash_token(secret)).await? else {
+        return Ok(Err(Refusal::Unknown));
+    };
+    Ok(check_live(&record, now_ms).map(|()| Principal::from_record(record)))
+}
+
+/// Whether the token of an open connection (a session) still works at `now_ms`: revoking or
+/// expiring a token ends what it holds open, not only its next request.
+pub async fn still_valid(
+    store: &Store,
+    token_id: &str,
+    now_ms: i64,
+) -> anyhow::Result<Result<(), Refusal>> {
+    Ok(match store.get_token(token_id).await? {
+        Some(record) => check_live(&record, now_ms),
+        None => Err(Refusal::Unknown),
+    })
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    fn record(expires_at_ms: Option<i64>, revoked_at_ms: Option<i64>) -> TokenRecord {
+        TokenRecord {
+            token_id: "tok_1".into(),
+            role: Role::Staff,
+            vehicle_id: None,
+            name: None,
+            created_at_ms: 0,
+            expires_at_ms,
+            revoked_at_ms,
+        }
+    }
+
+    #[test]
+    fn expiry_and_revocation_end_a_token() {
+        assert_eq!(check_live(&record(None, None), 5), Ok(()));
+        assert_eq!(check_live(&record(Some(10), None), 9), Ok(()));
+        assert_eq!(
+            check_live(&record(Some(10), None), 10),
+            Err(Refusal::Expired { at_ms: 10 }),
+            "it ends at its expiry"
+        );
+        assert_eq!(
+            check_live(&record(Some(10), Some(3)), 5),
+            Err(Refusal::Revoked { at_ms: 3 }),
+            "revocation wins"
+        );
+        let message = Refusal::Revoked { at_ms: 0 }.message();
+        assert!(
+            message.contains("revoked at 1970-01-01T00:00:00.000Z"),
+            "{message}"
+        );
+    }
 
     #[test]
     fn token_hashes_are_stable() {

@@ -107,6 +107,7 @@ pub async fn prepare(state: &AppState) -> anyhow::Result<Demo> {
         Role::Staff,
         None,
         Some("demo staff".to_owned()),
+        None,
         now_ms(),
     )
     .await?;
@@ -115,6 +116,7 @@ pub async fn prepare(state: &AppState) -> anyhow::Result<Demo> {
         Role::Vehicle,
         Some(DEMO_VEHICLE.to_owned()),
         Some("demo vehicle".to_owned()),
+        None,
         now_ms(),
     )
     .await?;

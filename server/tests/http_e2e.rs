@@ -709,7 +709,128 @@ async fn accepted_refinement(db: &TestDb) -> anyhow::Result<()> {
     Ok(())
 }
 
+/// Tokens made with `xrcal admin create-token --expires-in` stop working at their expiry; a
+/// token revoked with `xrcal admin revoke-token` is refused on its next request, with a message
+/// that says so, and its open session ends with the error `unauthorized` and a Close frame.
+/// `list-tokens` shows every token's state and never a secret.
+async fn tokens_expire_and_are_revoked(db: &TestDb) -> anyhow::Result<()> {
+    let server = TestServer::start(db, |_| {}).await;
+    let admin = |args: &[&str]| {
+        let mut cmd = std::process::Command::new(env!("CARGO_BIN_EXE_xrcal"));
+        cmd.arg("admin").args(args).args(["--database", &db.url]);
+        cmd.output().unwrap()
+    };
+    let made = admin(&[
+        "create-token",
+        "--role",
+        "staff",
+        "--name",
+        "carol",
+        "--expires-in",
+        "1h",
+    ]);
+    assert!(
+        made.status.success(),
+        "{}",
+        String::from_utf8_lossy(&made.stderr)
+    );
+    let carol = String::from_utf8(made.stdout)?.trim().to_owned();
+    let short = admin(&["create-token", "--role", "operator", "--expires-in", "1s"]);
+    let short = String::from_utf8(short.stdout)?.trim().to_owned();
+    assert!(
+        !admin(&["create-token", "--role", "staff", "--expires-in", "0s"])
+            .status
+            .success()
+    );
+
+    let vehicle = server.token(Role::Vehicle, Some("car-7"), "car 7").await;
+    let (status, upload) = server
+        .upload(&vehicle, synthetic_scan_bytes(31), None)
+        .await;
+    assert_eq!(status, 201, "{upload}");
+    let job_id = upload["jobs"][0]["job_id"].as_str().unwrap().to_owned();
+    server.wait_meshed(&job_id, &carol).await;
+    assert_eq!(server.job_action(&job_id, "claim", &carol).await.0, 200);
+    let mut session = server.session(&job_id, &carol).await;
+    assert!(session.next().await.get("state").is_some());
+
+    let listed = admin(&["list-tokens", "--json"]);
+    let text = String::from_utf8(listed.stdout)?;
+    assert!(
+        !text.contains(&carol) && !text.contains("xrcal_"),
+        "no secret is listed: {text}"
+    );
+    let tokens: Value = serde_json::from_str(&text)?;
+    let carol_row = tokens
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|t| t["name"] == "carol")
+        .expect("carol's token is listed")
+        .clone();
+    assert_eq!(carol_row["state"], "active", "{carol_row}");
+    assert!(carol_row["expires_at"].is_string(), "{carol_row}");
+
+    // Expiry.
+    tokio::time::sleep(Duration::from_millis(1100)).await;
+    let (status, body) = server.get_json("/api/v1/jobs", Some(&short)).await;
+    assert_eq!(
+        (status, &body["error"]["code"]),
+        (401, &json!("unauthorized")),
+        "{body}"
+    );
+    assert!(
+        body["error"]["message"]
+            .as_str()
+            .unwrap()
+            .contains("expired at"),
+        "{body}"
+    );
+
+    // Revocation: the next request is refused, and the open session ends.
+    let token_id = carol_row["token_id"].as_str().unwrap();
+    let revoked = admin(&["revoke-token", token_id]);
+    assert!(
+        revoked.status.success(),
+        "{}",
+        String::from_utf8_lossy(&revoked.stderr)
+    );
+    assert!(
+        !admin(&["revoke-token", token_id]).status.success(),
+        "revoked once"
+    );
+    assert!(!admin(&["revoke-token", "tok_nope"]).status.success());
+    let (status, body) = server.get_json("/api/v1/jobs", Some(&carol)).await;
+    assert_eq!(status, 401, "{body}");
+    assert!(
+        body["error"]["message"]
+            .as_str()
+            .unwrap()
+            .contains("revoked at"),
+        "{body}"
+    );
+    let frame = session.next().await;
+    assert_eq!(frame["error"]["code"], "unauthorized", "{frame}");
+    assert_eq!(
+        session.close_code().await,
+        Some(1008),
+        "a policy Close frame"
+    );
+    let listed: Value = serde_json::from_slice(&admin(&["list-tokens", "--json"]).stdout)?;
+    let states: Vec<(&str, &str)> = listed
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|t| (t["role"].as_str().unwrap(), t["state"].as_str().unwrap()))
+        .collect();
+    assert!(states.contains(&("staff", "revoked")), "{listed}");
+    assert!(states.contains(&("operator", "expired")), "{listed}");
+    assert!(states.contains(&("vehicle", "active")), "{listed}");
+    Ok(())
+}
+
 backend_tests!(
+    tokens_expire_and_are_revoked,
     refinement_reaches_the_session_as_a_proposal,
     full_flow,
     openapi_lists_every_route,

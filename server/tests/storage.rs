@@ -189,6 +189,7 @@ async fn tokens_round_trip(db: &TestDb) -> anyhow::Result<()> {
         vehicle_id: Some("car-1".to_owned()),
         name: Some("car one".to_owned()),
         created_at_ms: T0,
+        expires_at_ms: Some(T0 + 60_000),
     };
     store.create_token(&token).await?;
     let found = store.find_token("hash-1").await?.unwrap();
@@ -196,12 +197,43 @@ async fn tokens_round_trip(db: &TestDb) -> anyhow::Result<()> {
     assert_eq!(found.role, Role::Vehicle);
     assert_eq!(found.vehicle_id.as_deref(), Some("car-1"));
     assert_eq!(found.name.as_deref(), Some("car one"));
+    assert_eq!(
+        (
+            found.created_at_ms,
+            found.expires_at_ms,
+            found.revoked_at_ms
+        ),
+        (T0, Some(T0 + 60_000), None)
+    );
     assert_eq!(store.find_token("hash-2").await?, None);
     let same_hash = NewToken {
         token_id: "tok_2".to_owned(),
-        ..token
+        ..token.clone()
     };
     assert!(store.create_token(&same_hash).await.is_err());
+
+    // A second token for the same vehicle (a rotation), then the first one revoked, once.
+    store
+        .create_token(&NewToken {
+            token_id: "tok_3".to_owned(),
+            token_hash: "hash-3".to_owned(),
+            expires_at_ms: None,
+            created_at_ms: T0 + 1,
+            ..token
+        })
+        .await?;
+    assert!(store.revoke_token("tok_1", T0 + 5).await?);
+    assert!(!store.revoke_token("tok_1", T0 + 6).await?, "revoked once");
+    assert!(!store.revoke_token("tok_nope", T0 + 6).await?);
+    let listed = store.list_tokens().await?;
+    let ids: Vec<_> = listed.iter().map(|t| t.token_id.as_str()).collect();
+    assert_eq!(ids, ["tok_1", "tok_3"], "oldest first");
+    assert_eq!(
+        listed[0].revoked_at_ms,
+        Some(T0 + 5),
+        "the first revocation's time"
+    );
+    assert_eq!(store.get_token("tok_3").await?.unwrap().revoked_at_ms, None);
     Ok(())
 }
 

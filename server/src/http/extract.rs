@@ -9,6 +9,7 @@ use serde::de::DeserializeOwned;
 use xrcal_shared::protocol::ErrorCode;
 
 use crate::auth::{Principal, authenticate};
+use crate::clock::now_ms;
 use crate::service::{AppError, AppState};
 
 /// The subprotocol prefix a browser uses to send its token on a WebSocket, where it cannot set
@@ -42,9 +43,9 @@ impl FromRequestParts<AppState> for Principal {
         state: &AppState,
     ) -> Result<Self, Self::Rejection> {
         let secret = bearer_secret(&parts.headers).ok_or_else(AppError::unauthorized)?;
-        authenticate(&state.store, &secret)
+        authenticate(&state.store, &secret, now_ms())
             .await?
-            .ok_or_else(AppError::unauthorized)
+            .map_err(|refusal| AppError::new(ErrorCode::Unauthorized, refusal.message()))
     }
 }
 

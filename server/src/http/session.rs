@@ -8,7 +8,8 @@ use std::time::Duration;
 
 use axum::extract::State;
 use axum::extract::ws::{
-    Message, WebSocket, WebSocketUpgrade, rejection::WebSocketUpgradeRejection,
+    CloseFrame, Message, WebSocket, WebSocketUpgrade, close_code,
+    rejection::WebSocketUpgradeRejection,
 };
 use axum::response::Response;
 use futures::{Sink, SinkExt, Stream, StreamExt};
@@ -16,10 +17,11 @@ use tokio::sync::broadcast::error::RecvError;
 use xrcal_shared::protocol::{ErrorCode, ServerFrame};
 
 use super::extract::ApiPath;
-use crate::auth::Principal;
+use crate::auth::{Principal, still_valid};
+use crate::clock::now_ms;
 use crate::service::access::{CALIBRATORS, job_for_role};
 use crate::service::refinements::ProposalFeed;
-use crate::service::sessions::SessionEditor;
+use crate::service::sessions::{SessionEditor, error_frame};
 use crate::service::{ApiResult, AppError, AppState};
 
 /// The subprotocol the browser client offers next to its `bearer.<token>`.
@@ -29,7 +31,8 @@ pub const SUBPROTOCOL: &str = "xrcal";
 const MAX_FRAME_BYTES: usize = 64 << 10;
 
 /// How often a session looks for a finished refinement when no notification came (one missed
-/// across processes while the database listener reconnected).
+/// across processes while the database listener reconnected), and checks that its token was
+/// not revoked and did not expire (it then ends with the error `unauthorized`).
 const PROPOSAL_POLL: Duration = Duration::from_secs(5);
 
 /// Opens the edit stream of a claimed job.
@@ -127,6 +130,11 @@ where
                 continue;
             }
             _ = proposal_poll.tick() => {
+                if let Err(refusal) = still_valid(&state.store, editor.token_id(), now_ms()).await? {
+                    let frame = error_frame(ErrorCode::Unauthorized, refusal.message());
+                    send(&mut socket, &frame).await?;
+                    return close(&mut socket, close_code::POLICY, "token no longer valid").await;
+                }
                 push_proposal(&mut socket, &mut proposals, &state, &job_id).await?;
                 continue;
             }
@@ -142,8 +150,24 @@ where
             send(&mut socket, frame).await?;
         }
         if reply.close {
-            break;
+            // The error frame before says why and what to do.
+            return close(&mut socket, close_code::NORMAL, "see the error frame").await;
         }
     }
+    Ok(())
+}
+
+/// Ends a connection the server gives up with a Close frame, so the client reads a code and a
+/// reason instead of an abnormal closure (1006).
+async fn close<S>(socket: &mut S, code: u16, reason: &'static str) -> anyhow::Result<()>
+where
+    S: Sink<Message, Error = axum::Error> + Unpin,
+{
+    let frame = CloseFrame {
+        code,
+        reason: reason.into(),
+    };
+    // The client may be gone already; there is nothing left to tell it then.
+    let _ = socket.send(Message::Close(Some(frame))).await;
     Ok(())
 }

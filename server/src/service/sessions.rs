@@ -108,6 +108,11 @@ impl SessionEditor {
         &self.job_id
     }
 
+    /// The token the session was opened with.
+    pub fn token_id(&self) -> &str {
+        &self.principal.token_id
+    }
+
     /// The state frame sent on connect.
     pub fn state_frame(&self) -> ServerFrame {
         ServerFrame::State(self.model.snapshot())

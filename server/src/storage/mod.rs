@@ -297,9 +297,11 @@ pub struct NewToken {
     pub name: Option<String>,
     /// When it was made.
     pub created_at_ms: i64,
+    /// When it stops working; `None`: never.
+    pub expires_at_ms: Option<i64>,
 }
 
-/// A stored token, found by the hash of its secret.
+/// A stored token (never its hash).
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct TokenRecord {
     /// Public identifier.
@@ -310,6 +312,12 @@ pub struct TokenRecord {
     pub vehicle_id: Option<String>,
     /// Display name.
     pub name: Option<String>,
+    /// When it was made.
+    pub created_at_ms: i64,
+    /// When it stops working; `None`: never.
+    pub expires_at_ms: Option<i64>,
+    /// When it was revoked.
+    pub revoked_at_ms: Option<i64>,
 }
 
 /// An upload to store, with one job per camera.

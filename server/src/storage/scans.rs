@@ -1,6 +1,7 @@
 //! Tokens and uploads.
 
 use anyhow::Context as _;
+use sqlx::AssertSqlSafe;
 use xrcal_shared::protocol::{JobStatus, UploadResponse, UploadedJob};
 
 use super::{
@@ -15,8 +16,8 @@ impl Store {
     /// Stores a token. Fails when the id or the hash exists.
     pub async fn create_token(&self, t: &NewToken) -> anyhow::Result<()> {
         sqlx::query(
-            "INSERT INTO tokens (token_id, token_hash, role, vehicle_id, name, created_at) \
-             VALUES ($1, $2, $3, $4, $5, $6)",
+            "INSERT INTO tokens (token_id, token_hash, role, vehicle_id, name, created_at, \
+             expires_at) VALUES ($1, $2, $3, $4, $5, $6, $7)",
         )
         .bind(&t.token_id)
         .bind(&t.token_hash)
@@ -24,31 +25,58 @@ impl Store {
         .bind(t.vehicle_id.as_deref())
         .bind(t.name.as_deref())
         .bind(t.created_at_ms)
+        .bind(t.expires_at_ms)
         .execute(&self.pool)
         .await
         .with_context(|| format!("storing token {}", t.token_id))?;
         Ok(())
     }
 
-    /// The token whose secret hashes to `token_hash`.
+    /// The token whose secret hashes to `token_hash` (expired and revoked ones too: the caller
+    /// decides, and says why).
     pub async fn find_token(&self, token_hash: &str) -> anyhow::Result<Option<TokenRecord>> {
-        let row = sqlx::query(
-            "SELECT token_id, role, vehicle_id, name FROM tokens WHERE token_hash = $1",
+        let sql = format!("SELECT {TOKEN_COLUMNS} FROM tokens WHERE token_hash = $1");
+        let row = sqlx::query(AssertSqlSafe(sql))
+            .bind(token_hash)
+            .fetch_optional(&self.pool)
+            .await
+            .context("looking up a token")?;
+        row.as_ref().map(token_from_row).transpose()
+    }
+
+    /// The token with this id.
+    pub async fn get_token(&self, token_id: &str) -> anyhow::Result<Option<TokenRecord>> {
+        let sql = format!("SELECT {TOKEN_COLUMNS} FROM tokens WHERE token_id = $1");
+        let row = sqlx::query(AssertSqlSafe(sql))
+            .bind(token_id)
+            .fetch_optional(&self.pool)
+            .await
+            .with_context(|| format!("reading token {token_id}"))?;
+        row.as_ref().map(token_from_row).transpose()
+    }
+
+    /// Every token, oldest first.
+    pub async fn list_tokens(&self) -> anyhow::Result<Vec<TokenRecord>> {
+        let sql = format!("SELECT {TOKEN_COLUMNS} FROM tokens ORDER BY created_at, token_id");
+        let rows = sqlx::query(AssertSqlSafe(sql))
+            .fetch_all(&self.pool)
+            .await
+            .context("listing tokens")?;
+        rows.iter().map(token_from_row).collect()
+    }
+
+    /// Revokes a token at `now_ms`. False when there is no such token or it was revoked
+    /// already (the first revocation's time stays).
+    pub async fn revoke_token(&self, token_id: &str, now_ms: i64) -> anyhow::Result<bool> {
+        let done = sqlx::query(
+            "UPDATE tokens SET revoked_at = $1 WHERE token_id = $2 AND revoked_at IS NULL",
         )
-        .bind(token_hash)
-        .fetch_optional(&self.pool)
+        .bind(now_ms)
+        .bind(token_id)
+        .execute(&self.pool)
         .await
-        .context("looking up a token")?;
-        let Some(row) = row else {
-            return Ok(None);
-        };
-        let role: String = column(&row, "role")?;
-        Ok(Some(TokenRecord {
-            token_id: column(&row, "token_id")?,
-            role: Role::parse(&role).with_context(|| format!("unknown role '{role}'"))?,
-            vehicle_id: column(&row, "vehicle_id")?,
-            name: column(&row, "name")?,
-        }))
+        .with_context(|| format!("revoking token {token_id}"))?;
+        Ok(done.rows_affected() == 1)
     }
 
     /// Stores an upload in one transaction: the scan, its jobs (`received`, each with a history
@@ -236,4 +264,20 @@ impl Store {
             .await
             .context("counting scans")
     }
+}
+
+/// The columns of a [`TokenRecord`] (never the hash).
+const TOKEN_COLUMNS: &str = "token_id, role, vehicle_id, name, created_at, expires_at, revoked_at";
+
+fn token_from_row(row: &sqlx::any::AnyRow) -> anyhow::Result<TokenRecord> {
+    let role: String = column(row, "role")?;
+    Ok(TokenRecord {
+        token_id: column(row, "token_id")?,
+        role: Role::parse(&role).with_context(|| format!("unknown role '{role}'"))?,
+        vehicle_id: column(row, "vehicle_id")?,
+        name: column(row, "name")?,
+        created_at_ms: column(row, "created_at")?,
+        expires_at_ms: column(row, "expires_at")?,
+        revoked_at_ms: column(row, "revoked_at")?,
+    })
 }

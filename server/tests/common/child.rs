@@ -322,6 +322,7 @@ pub async fn token(
         role,
         vehicle.map(str::to_owned),
         Some(name.to_owned()),
+        None,
         xrcal_server::clock::now_ms(),
     )
     .await?

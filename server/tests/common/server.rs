@@ -83,6 +83,7 @@ impl TestServer {
             role,
             vehicle.map(str::to_owned),
             Some(name.to_owned()),
+            None,
             now_ms(),
         )
         .await
@@ -223,6 +224,21 @@ impl Session {
             let frame = self.next().await;
             if frame.get("proposal").is_some() || frame.get("error").is_some() {
                 return frame;
+            }
+        }
+    }
+
+    /// The code of the Close frame the server ends the stream with, within 10 s, skipping
+    /// other frames; `None` when the stream ends without one.
+    pub async fn close_code(&mut self) -> Option<u16> {
+        loop {
+            match tokio::time::timeout(Duration::from_secs(10), self.socket.next())
+                .await
+                .expect("the stream did not end within 10 s")
+            {
+                Some(Ok(Message::Close(frame))) => return frame.map(|f| u16::from(f.code)),
+                Some(Ok(_)) => {}
+                None | Some(Err(_)) => return None,
             }
         }
     }
