@@ -14,6 +14,11 @@ pub struct HttpConfig {
     pub web_dir: Option<PathBuf>,
     /// Longest `?wait=` a result long-poll may ask for.
     pub max_long_poll: Duration,
+    /// A connection must send a whole request head within this long, also between the
+    /// requests of a keep-alive connection (else it is closed).
+    pub header_read_timeout: Duration,
+    /// Open connections at most; one more is answered 503 `unavailable` and closed.
+    pub max_connections: usize,
 }
 
 /// Where state lives.
@@ -38,6 +43,12 @@ pub struct UploadConfig {
     pub per_minute: f64,
     /// Uploads a token may make in a burst.
     pub burst: f64,
+    /// An upload whose body sends nothing for this long is refused (408) and its staging file
+    /// removed.
+    pub body_idle_timeout: Duration,
+    /// After [`Self::body_idle_timeout`] from its start, an upload must have averaged at least
+    /// this many bytes per second.
+    pub min_bytes_per_sec: f64,
 }
 
 /// The background work queue.
@@ -132,6 +143,8 @@ impl ServiceConfig {
                 listen,
                 web_dir,
                 max_long_poll: env_secs("XRCAL_MAX_LONG_POLL_SECS", 60.0)?,
+                header_read_timeout: env_secs("XRCAL_HEADER_READ_TIMEOUT_SECS", 10.0)?,
+                max_connections: env_parse("XRCAL_MAX_CONNECTIONS")?.unwrap_or(1024),
             },
             storage: StorageConfig {
                 database_url: database_url
@@ -146,6 +159,8 @@ impl ServiceConfig {
                 max_bytes: env_parse("XRCAL_UPLOAD_MAX_BYTES")?.unwrap_or(256 << 20),
                 per_minute: env_parse("XRCAL_UPLOADS_PER_MINUTE")?.unwrap_or(60.0),
                 burst: env_parse("XRCAL_UPLOAD_BURST")?.unwrap_or(60.0),
+                body_idle_timeout: env_secs("XRCAL_UPLOAD_IDLE_SECS", 30.0)?,
+                min_bytes_per_sec: env_parse("XRCAL_UPLOAD_MIN_BYTES_PER_SEC")?.unwrap_or(1024.0),
             },
             queue: QueueConfig {
                 workers: env_parse("XRCAL_WORKERS")?.unwrap_or(1),

@@ -551,6 +551,129 @@ async fn uploads_are_rate_limited_per_token(db: &TestDb) -> anyhow::Result<()> {
     Ok(())
 }
 
+/// Slow and idle clients cannot hold connections or staging files (a slowloris): a request head
+/// must arrive within the header timeout (also the next one on a keep-alive connection), an
+/// upload that stalls or trickles is refused with 408 and its staging file removed, and a
+/// connection over the cap gets 503 `unavailable` at once. One backend: this is the listener's.
+#[tokio::test(flavor = "multi_thread", worker_threads = 4)]
+async fn slow_and_idle_clients_are_cut_off() {
+    common::db::run_on(
+        xrcal_server::storage::Backend::Sqlite,
+        "slow_clients",
+        slow_clients,
+    )
+    .await;
+}
+
+async fn slow_clients(db: &TestDb) -> anyhow::Result<()> {
+    use std::time::{Duration, Instant};
+    use tokio::io::{AsyncReadExt, AsyncWriteExt};
+    use tokio::net::TcpStream;
+
+    /// Reads until the server closes; the text it sent and how long that took.
+    async fn until_closed(stream: &mut TcpStream) -> (String, Duration) {
+        let started = Instant::now();
+        let mut text = Vec::new();
+        let mut buf = [0u8; 4096];
+        loop {
+            match tokio::time::timeout(Duration::from_secs(8), stream.read(&mut buf)).await {
+                Ok(Ok(0) | Err(_)) => break,
+                Ok(Ok(n)) => text.extend_from_slice(&buf[..n]),
+                Err(_) => panic!("the server kept the connection open 8 s"),
+            }
+        }
+        (
+            String::from_utf8_lossy(&text).into_owned(),
+            started.elapsed(),
+        )
+    }
+
+    let server = TestServer::start(db, |c| {
+        c.http.header_read_timeout = Duration::from_secs(1);
+        c.upload.body_idle_timeout = Duration::from_secs(1);
+        c.upload.min_bytes_per_sec = 1024.0;
+    })
+    .await;
+    let address = server.base.trim_start_matches("http://").to_owned();
+    let vehicle = server.token(Role::Vehicle, Some("car-1"), "car 1").await;
+
+    // Half a request head, then nothing.
+    let mut slow_head = TcpStream::connect(&address).await?;
+    slow_head
+        .write_all(b"GET /healthz HTTP/1.1\r\nHost: x\r\n")
+        .await?;
+    let (_, took) = until_closed(&mut slow_head).await;
+    assert!(took < Duration::from_secs(4), "closed after {took:?}");
+
+    // A keep-alive connection that goes idle after its answer.
+    let mut idle = TcpStream::connect(&address).await?;
+    idle.write_all(b"GET /healthz HTTP/1.1\r\nHost: x\r\n\r\n")
+        .await?;
+    let (text, took) = until_closed(&mut idle).await;
+    assert!(text.starts_with("HTTP/1.1 200"), "{text}");
+    assert!(took < Duration::from_secs(4), "idle for {took:?}");
+
+    // An upload that stalls, and one that trickles: 408, nothing staged.
+    let head = |length: usize| {
+        format!(
+            "POST /api/v1/scans HTTP/1.1\r\nHost: x\r\nAuthorization: Bearer {vehicle}\r\n\
+             Content-Type: application/x-mcap\r\nContent-Length: {length}\r\n\r\n"
+        )
+    };
+    let mut stalled = TcpStream::connect(&address).await?;
+    stalled.write_all(head(100_000).as_bytes()).await?;
+    stalled.write_all(&[0x89; 100]).await?;
+    let (text, _) = until_closed(&mut stalled).await;
+    assert!(text.starts_with("HTTP/1.1 408"), "{text}");
+    assert!(
+        text.contains("upload_interrupted") && text.contains("sent nothing"),
+        "{text}"
+    );
+    let mut trickle = TcpStream::connect(&address).await?;
+    trickle.write_all(head(100_000).as_bytes()).await?;
+    let writer = tokio::spawn(async move {
+        for _ in 0..12 {
+            if trickle.write_all(&[0x89; 10]).await.is_err() {
+                break;
+            }
+            tokio::time::sleep(Duration::from_millis(300)).await;
+        }
+        trickle
+    });
+    let mut trickle = writer.await?;
+    let (text, _) = until_closed(&mut trickle).await;
+    assert!(
+        text.starts_with("HTTP/1.1 408") && text.contains("averaged"),
+        "{text}"
+    );
+    let staged = std::fs::read_dir(server.state.blobs.staging_dir())?.count();
+    assert_eq!(staged, 0, "no staging file is left behind");
+
+    // The cap: every connection over it is answered 503 with the JSON error.
+    let capped = TestServer::start(db, |c| c.http.max_connections = 4).await;
+    let address = capped.base.trim_start_matches("http://").to_owned();
+    let mut held = Vec::new();
+    for _ in 0..4 {
+        held.push(TcpStream::connect(&address).await?);
+    }
+    let mut over = TcpStream::connect(&address).await?;
+    let (text, _) = until_closed(&mut over).await;
+    assert!(text.starts_with("HTTP/1.1 503"), "{text}");
+    let body: Value = serde_json::from_str(text.split("\r\n\r\n").nth(1).unwrap_or_default())?;
+    assert_eq!(body["error"]["code"], "unavailable", "{text}");
+    drop(held);
+    // Once they are gone, the server answers again.
+    let deadline = Instant::now() + Duration::from_secs(5);
+    loop {
+        if capped.get("/healthz", None).await.0 == 200 {
+            break;
+        }
+        assert!(Instant::now() < deadline, "the cap was not released");
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    }
+    Ok(())
+}
+
 backend_tests!(
     bad_requests_are_refused_and_store_nothing,
     uploads_are_rate_limited_per_token

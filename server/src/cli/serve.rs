@@ -8,6 +8,7 @@ use anyhow::Context;
 use super::Failure;
 use crate::config::ServiceConfig;
 use crate::http::app;
+use crate::http::listener::{ConnectionLimits, serve as serve_http};
 use crate::metrics::{Metrics, RateLimiter};
 use crate::notify::Notifier;
 use crate::service::AppState;
@@ -86,9 +87,9 @@ async fn serve(args: &ServeArgs) -> anyhow::Result<()> {
         .with_context(|| format!("binding {listen}"))?;
     let local = listener.local_addr()?;
     tracing::info!(database = %redact_url(&state.config.storage.database_url), blobs = %state.config.storage.blobs_url, "xrcal serving on http://{local}");
-    let server =
-        axum::serve(listener, app(state.clone())).with_graceful_shutdown(shutdown_signal());
-    let serving = tokio::spawn(async move { server.await });
+    let limits = ConnectionLimits::of(&state.config.http);
+    let server = serve_http(listener, app(state.clone()), limits, shutdown_signal());
+    let serving = tokio::spawn(server);
     if args.demo {
         let demo = crate::demo::prepare(&state).await?;
         println!("xrcal demo is ready");

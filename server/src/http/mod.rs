@@ -25,6 +25,7 @@ mod export;
 pub mod extract;
 mod health;
 mod jobs;
+pub mod listener;
 mod overlay;
 mod refine;
 mod result;

@@ -78,6 +78,63 @@ async fn drain_body_stream(stream: &mut axum::body::BodyDataStream, max_bytes: u
     let _drained_or_timed_out = tokio::time::timeout(DRAIN_TIMEOUT, drain).await;
 }
 
+/// How slow an upload may be: a slow or stalled client must not hold a connection and a
+/// staging file for ever (a slowloris), so a body that sends nothing for the idle timeout, or
+/// averages less than the minimum rate after it, is refused with 408.
+struct UploadPace {
+    started: std::time::Instant,
+    idle: std::time::Duration,
+    min_bytes_per_sec: f64,
+}
+
+impl UploadPace {
+    fn new(config: &crate::config::UploadConfig) -> Self {
+        Self {
+            started: std::time::Instant::now(),
+            idle: config.body_idle_timeout,
+            min_bytes_per_sec: config.min_bytes_per_sec,
+        }
+    }
+
+    fn too_slow(why: &str) -> AppError {
+        AppError::with_status(
+            408,
+            ErrorCode::UploadInterrupted,
+            format!("{why}; send it again with the same Idempotency-Key over a better link"),
+        )
+    }
+
+    /// The next chunk, or 408 when none came within the idle timeout.
+    async fn next_chunk<S: futures::Stream + Unpin>(
+        &self,
+        stream: &mut S,
+        received_bytes: u64,
+    ) -> ApiResult<Option<S::Item>> {
+        tokio::time::timeout(self.idle, stream.next())
+            .await
+            .map_err(|_| {
+                Self::too_slow(&format!(
+                    "the upload sent nothing for {:.0} s after {received_bytes} bytes",
+                    self.idle.as_secs_f64()
+                ))
+            })
+    }
+
+    /// 408 when, past the idle timeout, the average rate is below the minimum.
+    fn check_rate(&self, received_bytes: u64) -> ApiResult<()> {
+        let elapsed_s = self.started.elapsed().as_secs_f64();
+        let rate = received_bytes as f64 / elapsed_s.max(f64::MIN_POSITIVE);
+        if elapsed_s > self.idle.as_secs_f64() && rate < self.min_bytes_per_sec {
+            return Err(Self::too_slow(&format!(
+                "the upload averaged {rate:.0} bytes/s over {elapsed_s:.0} s, below the {:.0} \
+                 bytes/s this server requires",
+                self.min_bytes_per_sec
+            )));
+        }
+        Ok(())
+    }
+}
+
 async fn stage_body(state: &AppState, body: Body) -> ApiResult<StagedScan> {
     let limit = state.config.upload.max_bytes;
     let path = state
@@ -90,8 +147,9 @@ async fn stage_body(state: &AppState, body: Body) -> ApiResult<StagedScan> {
     let mut hasher = Sha256::new();
     let mut size_bytes = 0u64;
     let mut stream = body.into_data_stream();
+    let pace = UploadPace::new(&state.config.upload);
     let outcome: ApiResult<()> = async {
-        while let Some(chunk) = stream.next().await {
+        while let Some(chunk) = pace.next_chunk(&mut stream, size_bytes).await? {
             let chunk = chunk.map_err(|e| {
                 AppError::new(
                     ErrorCode::UploadInterrupted,
@@ -101,6 +159,7 @@ async fn stage_body(state: &AppState, body: Body) -> ApiResult<StagedScan> {
                 )
             })?;
             size_bytes += chunk.len() as u64;
+            pace.check_rate(size_bytes)?;
             if size_bytes > limit {
                 // Nothing more is stored; read a little further so the client gets the answer.
                 drain_body_stream(&mut stream, REFUSED_DRAIN_BYTES).await;

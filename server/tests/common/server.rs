@@ -11,6 +11,7 @@ use tokio_tungstenite::tungstenite::client::IntoClientRequest;
 use xrcal_server::clock::now_ms;
 use xrcal_server::config::ServiceConfig;
 use xrcal_server::http::app;
+use xrcal_server::http::listener::{ConnectionLimits, serve};
 use xrcal_server::mcap_write::{ChunkCompression, write_mcap};
 use xrcal_server::service::AppState;
 use xrcal_server::storage::Role;
@@ -60,8 +61,11 @@ impl TestServer {
         let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
         let base = format!("http://{}", listener.local_addr().unwrap());
         let router = app(state.clone());
+        let limits = ConnectionLimits::of(&state.config.http);
         let task = tokio::spawn(async move {
-            axum::serve(listener, router).await.unwrap();
+            serve(listener, router, limits, std::future::pending())
+                .await
+                .unwrap();
         });
         let http = reqwest::Client::builder()
             .timeout(Duration::from_secs(120))
