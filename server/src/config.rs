@@ -71,6 +71,10 @@ pub struct QueueConfig {
 pub struct SessionConfig {
     /// How long a claim lasts without activity.
     pub claim_lease: Duration,
+    /// Open sessions of one job at most, in this process (its holder's tabs and devices).
+    pub max_per_job: usize,
+    /// Open sessions of one token at most, in this process.
+    pub max_per_token: usize,
 }
 
 /// Everything `xrcal serve` needs.
@@ -171,6 +175,8 @@ impl ServiceConfig {
             },
             session: SessionConfig {
                 claim_lease: env_secs("XRCAL_CLAIM_LEASE_SECS", 15.0 * 60.0)?,
+                max_per_job: env_parse("XRCAL_MAX_SESSIONS_PER_JOB")?.unwrap_or(4),
+                max_per_token: env_parse("XRCAL_MAX_SESSIONS_PER_TOKEN")?.unwrap_or(16),
             },
         })
     }

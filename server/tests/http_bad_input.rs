@@ -551,6 +551,81 @@ async fn uploads_are_rate_limited_per_token(db: &TestDb) -> anyhow::Result<()> {
     Ok(())
 }
 
+/// One claim or one token cannot open sessions without bound: over the per-job and the
+/// per-token limits a session is refused with 429 `too_many_sessions`, and closing one frees its
+/// place. The counts are per process, so one backend.
+#[tokio::test(flavor = "multi_thread", worker_threads = 4)]
+async fn sessions_per_job_and_token_are_capped() {
+    common::db::run_on(
+        xrcal_server::storage::Backend::Sqlite,
+        "session_caps",
+        session_caps,
+    )
+    .await;
+}
+
+async fn session_caps(db: &TestDb) -> anyhow::Result<()> {
+    let server = TestServer::start(db, |c| {
+        c.session.max_per_job = 2;
+        c.session.max_per_token = 3;
+    })
+    .await;
+    let vehicle = server.token(Role::Vehicle, Some("car-1"), "car 1").await;
+    let alice = server.token(Role::Staff, None, "alice").await;
+    let (status, upload) = server
+        .upload(&vehicle, synthetic_scan_bytes(41), None)
+        .await;
+    assert_eq!(status, 201, "{upload}");
+    let job_a = upload["jobs"][0]["job_id"].as_str().unwrap().to_owned();
+    let (_, upload) = server
+        .upload(&vehicle, synthetic_scan_bytes(42), None)
+        .await;
+    let job_b = upload["jobs"][0]["job_id"].as_str().unwrap().to_owned();
+    for job in [&job_a, &job_b] {
+        server.wait_meshed(job, &alice).await;
+        assert_eq!(server.job_action(job, "claim", &alice).await.0, 200);
+    }
+    let refused = |outcome: Result<_, (u16, Value)>, what: &str| match outcome {
+        Ok(_) => panic!("{what}: a session over the limit was opened"),
+        Err((status, body)) => {
+            assert_eq!(
+                (status, code(&body)),
+                (429, "too_many_sessions"),
+                "{what}: {body}"
+            );
+            body["error"]["message"]
+                .as_str()
+                .unwrap_or_default()
+                .to_owned()
+        }
+    };
+    let first = server.session(&job_a, &alice).await;
+    let _second = server.session(&job_a, &alice).await;
+    let message = refused(
+        server.try_session(&job_a, &alice).await,
+        "a third on one job",
+    );
+    assert!(message.contains("2 open sessions"), "{message}");
+    let _on_b = server.session(&job_b, &alice).await;
+    let message = refused(
+        server.try_session(&job_b, &alice).await,
+        "a fourth of one token",
+    );
+    assert!(message.contains("this token has 3"), "{message}");
+    // Closing one gives its place back.
+    first.close().await;
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(5);
+    while server.state.sessions.of_job(&job_a) > 1 {
+        assert!(
+            std::time::Instant::now() < deadline,
+            "the closed session kept its place"
+        );
+        tokio::time::sleep(std::time::Duration::from_millis(50)).await;
+    }
+    let _again = server.session(&job_a, &alice).await;
+    Ok(())
+}
+
 /// Slow and idle clients cannot hold connections or staging files (a slowloris): a request head
 /// must arrive within the header timeout (also the next one on a keep-alive connection), an
 /// upload that stalls or trickles is refused with 408 and its staging file removed, and a

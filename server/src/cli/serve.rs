@@ -52,6 +52,7 @@ pub async fn build_state(config: ServiceConfig) -> anyhow::Result<AppState> {
         notifier: Notifier::new(),
         metrics: Arc::new(Metrics::default()),
         upload_limiter,
+        sessions: Arc::default(),
     })
 }
 

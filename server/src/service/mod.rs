@@ -38,6 +38,8 @@ pub struct AppState {
     pub metrics: Arc<Metrics>,
     /// Upload rate limit per token.
     pub upload_limiter: Arc<RateLimiter>,
+    /// The calibration sessions open in this process, by job and token.
+    pub sessions: Arc<sessions::OpenSessions>,
 }
 
 impl AppState {

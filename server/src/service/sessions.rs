@@ -2,14 +2,17 @@
 //! checked, stored and answered. The WebSocket itself is the HTTP layer's; this module decides
 //! what each frame does and what goes back.
 
+use std::collections::HashMap;
+use std::sync::{Arc, Mutex};
 use std::time::Instant;
 
 use xrcal_shared::protocol::{ClientFrame, Edit, ErrorBody, ErrorCode, ServerFrame, SessionModel};
 
 use super::claims::check_holder;
-use super::{ApiResult, AppState};
+use super::{ApiResult, AppError, AppState};
 use crate::auth::Principal;
 use crate::clock::{millis, now_ms};
+use crate::config::SessionConfig;
 use crate::storage::{AppendEdit, JobRecord, RefinementState};
 
 /// What a client is told when its claim is gone.
@@ -79,6 +82,98 @@ impl Reply {
     }
 }
 
+/// The open sessions of this process, counted by job and by token, so that one claim or one
+/// token cannot open thousands of them (each holds a socket and answers every notification of
+/// its job with a database query).
+#[derive(Debug, Default)]
+pub struct OpenSessions {
+    counts: Mutex<SessionCounts>,
+}
+
+#[derive(Debug, Default)]
+struct SessionCounts {
+    by_job: HashMap<String, usize>,
+    by_token: HashMap<String, usize>,
+}
+
+/// One open session's place in [`OpenSessions`], given back when it is dropped.
+#[derive(Debug)]
+pub struct SessionSlot {
+    registry: Arc<OpenSessions>,
+    job_id: String,
+    token_id: String,
+}
+
+impl OpenSessions {
+    fn counts(&self) -> std::sync::MutexGuard<'_, SessionCounts> {
+        // A panic while counting leaves the counts as they were: still usable.
+        self.counts
+            .lock()
+            .unwrap_or_else(std::sync::PoisonError::into_inner)
+    }
+
+    /// Takes a slot for a session of `job_id` by `token_id`, or refuses with 429
+    /// `too_many_sessions` when either is at its limit.
+    pub fn open(
+        self: &Arc<Self>,
+        job_id: &str,
+        token_id: &str,
+        limits: &SessionConfig,
+    ) -> ApiResult<SessionSlot> {
+        let mut counts = self.counts();
+        let of_job = counts.by_job.get(job_id).copied().unwrap_or(0);
+        let of_token = counts.by_token.get(token_id).copied().unwrap_or(0);
+        if of_job >= limits.max_per_job {
+            return Err(AppError::new(
+                ErrorCode::TooManySessions,
+                format!(
+                    "job {job_id} has {of_job} open sessions, the most this server allows; close \
+                     one (another tab or device) and connect again"
+                ),
+            ));
+        }
+        if of_token >= limits.max_per_token {
+            return Err(AppError::new(
+                ErrorCode::TooManySessions,
+                format!(
+                    "this token has {of_token} open sessions, the most this server allows; close \
+                     some and connect again"
+                ),
+            ));
+        }
+        *counts.by_job.entry(job_id.to_owned()).or_default() += 1;
+        *counts.by_token.entry(token_id.to_owned()).or_default() += 1;
+        Ok(SessionSlot {
+            registry: Arc::clone(self),
+            job_id: job_id.to_owned(),
+            token_id: token_id.to_owned(),
+        })
+    }
+
+    /// Open sessions of `job_id`.
+    pub fn of_job(&self, job_id: &str) -> usize {
+        self.counts().by_job.get(job_id).copied().unwrap_or(0)
+    }
+}
+
+impl Drop for SessionSlot {
+    fn drop(&mut self) {
+        let mut guard = self.registry.counts();
+        let counts = &mut *guard;
+        for (map, key) in [
+            (&mut counts.by_job, &self.job_id),
+            (&mut counts.by_token, &self.token_id),
+        ] {
+            if let Some(n) = map.get_mut(key) {
+                *n = n.saturating_sub(1);
+                if *n == 0 {
+                    map.remove(key);
+                }
+            }
+        }
+    }
+}
+
 /// One connection's view of a session: its copy of the state and its claim renewals.
 #[derive(Debug)]
 pub struct SessionEditor {
@@ -87,12 +182,16 @@ pub struct SessionEditor {
     job_id: String,
     model: SessionModel,
     last_renewal: Instant,
+    _slot: SessionSlot,
 }
 
 impl SessionEditor {
     /// Opens the session of `job` for `principal`, who must hold its live claim.
     pub async fn open(state: AppState, principal: Principal, job: &JobRecord) -> ApiResult<Self> {
         check_holder(job, &principal, now_ms())?;
+        let slot = state
+            .sessions
+            .open(&job.job_id, &principal.token_id, &state.config.session)?;
         let model = load_model(&state, job).await?;
         Ok(Self {
             state,
@@ -100,6 +199,7 @@ impl SessionEditor {
             job_id: job.job_id.clone(),
             model,
             last_renewal: Instant::now(),
+            _slot: slot,
         })
     }
 

@@ -179,6 +179,11 @@ impl TestServer {
 
     /// Opens the edit stream of a job.
     pub async fn session(&self, job_id: &str, token: &str) -> Session {
+        self.try_session(job_id, token).await.unwrap()
+    }
+
+    /// Opens the edit stream of a job, or the status and JSON body of the refusal.
+    pub async fn try_session(&self, job_id: &str, token: &str) -> Result<Session, (u16, Value)> {
         let url = format!(
             "{}/api/v1/jobs/{job_id}/session",
             self.base.replace("http://", "ws://")
@@ -187,8 +192,18 @@ impl TestServer {
         request
             .headers_mut()
             .insert("authorization", format!("Bearer {token}").parse().unwrap());
-        let (socket, _) = tokio_tungstenite::connect_async(request).await.unwrap();
-        Session { socket }
+        match tokio_tungstenite::connect_async(request).await {
+            Ok((socket, _)) => Ok(Session { socket }),
+            Err(tokio_tungstenite::tungstenite::Error::Http(response)) => {
+                let body = response
+                    .body()
+                    .as_deref()
+                    .and_then(|b| serde_json::from_slice(b).ok())
+                    .unwrap_or(Value::Null);
+                Err((response.status().as_u16(), body))
+            }
+            Err(e) => panic!("connecting the session of {job_id}: {e}"),
+        }
     }
 }
 

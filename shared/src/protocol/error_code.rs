@@ -52,6 +52,8 @@ pub enum ErrorCode {
     UploadInterrupted,
     /// The session endpoint was called without a WebSocket upgrade (426).
     WebsocketRequired,
+    /// The job or the token has as many open sessions as the server allows (429).
+    TooManySessions,
 
     // Scans that are not usable.
     /// Over the upload size limit (413).
@@ -104,7 +106,7 @@ pub enum ErrorCode {
 
 impl ErrorCode {
     /// Every code the service sends ([`ErrorCode::Other`] is only read).
-    pub const ALL: [ErrorCode; 40] = [
+    pub const ALL: [ErrorCode; 41] = [
         ErrorCode::Unauthorized,
         ErrorCode::Forbidden,
         ErrorCode::NotFound,
@@ -125,6 +127,7 @@ impl ErrorCode {
         ErrorCode::UnsupportedMediaType,
         ErrorCode::UploadInterrupted,
         ErrorCode::WebsocketRequired,
+        ErrorCode::TooManySessions,
         ErrorCode::ScanTooLarge,
         ErrorCode::NotMcap,
         ErrorCode::ScanTruncated,
@@ -170,6 +173,7 @@ impl ErrorCode {
             ErrorCode::UnsupportedMediaType => "unsupported_media_type",
             ErrorCode::UploadInterrupted => "upload_interrupted",
             ErrorCode::WebsocketRequired => "websocket_required",
+            ErrorCode::TooManySessions => "too_many_sessions",
             ErrorCode::ScanTooLarge => "scan_too_large",
             ErrorCode::NotMcap => "not_mcap",
             ErrorCode::ScanTruncated => "scan_truncated",
@@ -203,7 +207,7 @@ impl ErrorCode {
             ErrorCode::Forbidden => 403,
             ErrorCode::NotFound | ErrorCode::NoRoute => 404,
             ErrorCode::MethodNotAllowed => 405,
-            ErrorCode::RateLimited => 429,
+            ErrorCode::RateLimited | ErrorCode::TooManySessions => 429,
             ErrorCode::Internal | ErrorCode::Other => 500,
             ErrorCode::Unavailable => 503,
             ErrorCode::UnsupportedMediaType => 415,
