@@ -19,6 +19,9 @@ pub struct HttpConfig {
     pub header_read_timeout: Duration,
     /// Open connections at most; one more is answered 503 `unavailable` and closed.
     pub max_connections: usize,
+    /// Browser origins (`https://host[:port]`) other than the server's own whose pages may
+    /// open calibration sessions.
+    pub allowed_origins: Vec<String>,
 }
 
 /// Where state lives.
@@ -149,6 +152,12 @@ impl ServiceConfig {
                 max_long_poll: env_secs("XRCAL_MAX_LONG_POLL_SECS", 60.0)?,
                 header_read_timeout: env_secs("XRCAL_HEADER_READ_TIMEOUT_SECS", 10.0)?,
                 max_connections: env_parse("XRCAL_MAX_CONNECTIONS")?.unwrap_or(1024),
+                allowed_origins: std::env::var("XRCAL_ALLOWED_ORIGINS")
+                    .unwrap_or_default()
+                    .split(',')
+                    .map(|o| o.trim().trim_end_matches('/').to_owned())
+                    .filter(|o| !o.is_empty())
+                    .collect(),
             },
             storage: StorageConfig {
                 database_url: database_url

@@ -600,7 +600,7 @@ async fn session_caps(db: &TestDb) -> anyhow::Result<()> {
         }
     };
     let first = server.session(&job_a, &alice).await;
-    let _second = server.session(&job_a, &alice).await;
+    let second = server.session(&job_a, &alice).await;
     let message = refused(
         server.try_session(&job_a, &alice).await,
         "a third on one job",
@@ -613,16 +613,94 @@ async fn session_caps(db: &TestDb) -> anyhow::Result<()> {
     );
     assert!(message.contains("this token has 3"), "{message}");
     // Closing one gives its place back.
+    let until_open = |n: usize| {
+        let sessions = std::sync::Arc::clone(&server.state.sessions);
+        let job = job_a.clone();
+        async move {
+            let deadline = std::time::Instant::now() + std::time::Duration::from_secs(5);
+            while sessions.of_job(&job) > n {
+                assert!(
+                    std::time::Instant::now() < deadline,
+                    "a closed session kept its place"
+                );
+                tokio::time::sleep(std::time::Duration::from_millis(50)).await;
+            }
+        }
+    };
     first.close().await;
-    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(5);
-    while server.state.sessions.of_job(&job_a) > 1 {
-        assert!(
-            std::time::Instant::now() < deadline,
-            "the closed session kept its place"
-        );
-        tokio::time::sleep(std::time::Duration::from_millis(50)).await;
+    until_open(1).await;
+    let again = server.session(&job_a, &alice).await;
+    again.close().await;
+    second.close().await;
+    until_open(0).await;
+
+    // A browser page of another site may not open a session; the server's own pages, an
+    // origin the operator allowed, and clients without an Origin may.
+    let bearer = format!("Bearer {alice}");
+    let host = server.base.trim_start_matches("http://").to_owned();
+    let own = format!("http://{host}");
+    let headers =
+        |origin: &'static str| vec![("authorization", bearer.as_str()), ("origin", origin)];
+    let outcome = server
+        .try_session_with(&job_a, &headers("https://evil.example"))
+        .await;
+    let message = match outcome {
+        Ok(_) => panic!("another site's page opened a session"),
+        Err((status, body)) => {
+            assert_eq!((status, code(&body)), (403, "forbidden"), "{body}");
+            body["error"]["message"]
+                .as_str()
+                .unwrap_or_default()
+                .to_owned()
+        }
+    };
+    assert!(message.contains("https://evil.example"), "{message}");
+    let allowed = TestServer::start(db, |c| {
+        c.http.allowed_origins = vec!["https://console.example".into()];
+    })
+    .await;
+    let allowed_headers = [
+        ("authorization", bearer.as_str()),
+        ("origin", "https://console.example"),
+    ];
+    assert!(
+        allowed
+            .try_session_with(&job_a, &allowed_headers)
+            .await
+            .is_ok(),
+        "an allowed origin"
+    );
+    let same = [("authorization", bearer.as_str()), ("origin", own.as_str())];
+    assert!(
+        server.try_session_with(&job_a, &same).await.is_ok(),
+        "the server's own page"
+    );
+
+    // The token in the WebSocket subprotocol is a credential only on an upgrade.
+    let response = server
+        .http
+        .get(format!("{}/api/v1/jobs", server.base))
+        .header("sec-websocket-protocol", format!("xrcal, bearer.{alice}"))
+        .send()
+        .await?;
+    assert_eq!(
+        response.status(),
+        401,
+        "a plain request with the token as a subprotocol"
+    );
+    // Every response tells browsers not to frame it or guess its type, with the CSP.
+    for name in [
+        "content-security-policy",
+        "x-frame-options",
+        "x-content-type-options",
+    ] {
+        assert!(response.headers().contains_key(name), "{name}");
     }
-    let _again = server.session(&job_a, &alice).await;
+    let csp = response.headers()["content-security-policy"].to_str()?;
+    assert!(
+        csp.contains("frame-ancestors 'none'") && csp.contains("script-src 'self'"),
+        "{csp}"
+    );
     Ok(())
 }
 
@@ -740,7 +818,14 @@ async fn slow_clients(db: &TestDb) -> anyhow::Result<()> {
     // Once they are gone, the server answers again.
     let deadline = Instant::now() + Duration::from_secs(5);
     loop {
-        if capped.get("/healthz", None).await.0 == 200 {
+        // Until the server noticed the closes, a new connection still gets the 503, before
+        // the client even sent its request (which reqwest reports as an error).
+        let answer = capped
+            .http
+            .get(format!("{}/healthz", capped.base))
+            .send()
+            .await;
+        if answer.is_ok_and(|r| r.status() == 200) {
             break;
         }
         assert!(Instant::now() < deadline, "the cap was not released");

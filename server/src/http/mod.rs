@@ -4,7 +4,7 @@
 
 use axum::Router;
 use axum::extract::{MatchedPath, Request, State};
-use axum::http::HeaderName;
+use axum::http::{HeaderName, HeaderValue, header};
 use axum::middleware::{self, Next};
 use axum::response::Response;
 use tower_http::request_id::{MakeRequestUuid, PropagateRequestIdLayer, SetRequestIdLayer};
@@ -112,6 +112,31 @@ async fn count_requests(State(state): State<AppState>, request: Request, next: N
     response
 }
 
+/// The Content-Security-Policy of every response: scripts, styles and connections from this
+/// origin only (the wasm client needs `wasm-unsafe-eval`; the pages have no inline script), no
+/// plugins, and no framing by other sites.
+const CONTENT_SECURITY_POLICY: &str = "default-src 'self'; script-src 'self' 'wasm-unsafe-eval'; \
+     style-src 'self' 'unsafe-inline'; img-src 'self' blob: data:; connect-src 'self'; \
+     worker-src 'self' blob:; object-src 'none'; base-uri 'none'; frame-ancestors 'none'";
+
+/// Headers that keep a browser from framing the pages, guessing content types or sending the
+/// page's URL (which can hold a job id) elsewhere.
+async fn security_headers(request: Request, next: Next) -> Response {
+    let mut response = next.run(request).await;
+    let headers = response.headers_mut();
+    for (name, value) in [
+        (header::CONTENT_SECURITY_POLICY, CONTENT_SECURITY_POLICY),
+        (header::X_FRAME_OPTIONS, "DENY"),
+        (header::X_CONTENT_TYPE_OPTIONS, "nosniff"),
+        (header::REFERRER_POLICY, "no-referrer"),
+    ] {
+        headers
+            .entry(name)
+            .or_insert(HeaderValue::from_static(value));
+    }
+    response
+}
+
 async fn not_found() -> AppError {
     AppError::new(
         ErrorCode::NoRoute,
@@ -133,6 +158,7 @@ pub fn app(state: AppState) -> Router {
             AppError::new(ErrorCode::MethodNotAllowed, "this endpoint does not take that method")
         })
         .layer(middleware::from_fn_with_state(state.clone(), count_requests))
+        .layer(middleware::from_fn(security_headers))
         .layer(
             TraceLayer::new_for_http().make_span_with(|request: &Request| {
                 // Only the path: query strings and headers may carry secrets.

@@ -11,6 +11,7 @@ use axum::extract::ws::{
     CloseFrame, Message, WebSocket, WebSocketUpgrade, close_code,
     rejection::WebSocketUpgradeRejection,
 };
+use axum::http::{HeaderMap, header};
 use axum::response::Response;
 use futures::{Sink, SinkExt, Stream, StreamExt};
 use tokio::sync::broadcast::error::RecvError;
@@ -45,8 +46,10 @@ pub async fn session(
     State(state): State<AppState>,
     principal: Principal,
     ApiPath(job_id): ApiPath<String>,
+    headers: HeaderMap,
     upgrade: Result<WebSocketUpgrade, WebSocketUpgradeRejection>,
 ) -> ApiResult<Response> {
+    check_origin(&headers, &state.config.http.allowed_origins)?;
     let job = job_for_role(
         &state,
         &principal,
@@ -66,6 +69,36 @@ pub async fn session(
                 tracing::warn!(error = format!("{e:#}"), "session ended with an error");
             }
         }))
+}
+
+/// A browser names the page that opens a WebSocket in `Origin`, and the browser does not stop
+/// a page of another site from opening one (with the token it holds, where a token is stored
+/// for that page): only this server's own pages, and origins the operator lists, may open
+/// sessions. Clients that are not browsers send no `Origin`.
+fn check_origin(headers: &HeaderMap, allowed: &[String]) -> ApiResult<()> {
+    let Some(origin) = headers.get(header::ORIGIN) else {
+        return Ok(());
+    };
+    let origin = origin.to_str().unwrap_or("");
+    let host = headers
+        .get(header::HOST)
+        .and_then(|v| v.to_str().ok())
+        .unwrap_or("");
+    let origin_host = origin
+        .strip_prefix("http://")
+        .or_else(|| origin.strip_prefix("https://"));
+    let is_same_origin = !host.is_empty() && origin_host == Some(host);
+    if is_same_origin || allowed.iter().any(|a| a == origin) {
+        Ok(())
+    } else {
+        Err(AppError::new(
+            ErrorCode::Forbidden,
+            format!(
+                "a page from {origin} may not open sessions on this server; use its own pages, or \
+                 ask the operator to allow that origin (XRCAL_ALLOWED_ORIGINS)"
+            ),
+        ))
+    }
 }
 
 async fn send<S>(socket: &mut S, frame: &ServerFrame) -> anyhow::Result<()>

@@ -8,6 +8,7 @@ use futures::{SinkExt, StreamExt};
 use serde_json::Value;
 use tokio_tungstenite::tungstenite::Message;
 use tokio_tungstenite::tungstenite::client::IntoClientRequest;
+use tokio_tungstenite::tungstenite::http;
 use xrcal_server::clock::now_ms;
 use xrcal_server::config::ServiceConfig;
 use xrcal_server::http::app;
@@ -184,14 +185,28 @@ impl TestServer {
 
     /// Opens the edit stream of a job, or the status and JSON body of the refusal.
     pub async fn try_session(&self, job_id: &str, token: &str) -> Result<Session, (u16, Value)> {
+        let authorization = format!("Bearer {token}");
+        self.try_session_with(job_id, &[("authorization", &authorization)])
+            .await
+    }
+
+    /// [`Self::try_session`] with these request headers.
+    pub async fn try_session_with(
+        &self,
+        job_id: &str,
+        headers: &[(&str, &str)],
+    ) -> Result<Session, (u16, Value)> {
         let url = format!(
             "{}/api/v1/jobs/{job_id}/session",
             self.base.replace("http://", "ws://")
         );
         let mut request = url.into_client_request().unwrap();
-        request
-            .headers_mut()
-            .insert("authorization", format!("Bearer {token}").parse().unwrap());
+        for (name, value) in headers {
+            request.headers_mut().insert(
+                http::HeaderName::from_bytes(name.as_bytes()).unwrap(),
+                value.parse().unwrap(),
+            );
+        }
         match tokio_tungstenite::connect_async(request).await {
             Ok((socket, _)) => Ok(Session { socket }),
             Err(tokio_tungstenite::tungstenite::Error::Http(response)) => {
