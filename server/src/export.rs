@@ -98,6 +98,10 @@ pub struct Extrinsic<'a> {
 impl Extrinsic<'_> {
     /// How the pose was made, in one line for a file's comment.
     fn provenance(&self) -> String {
+        comment_text(&self.provenance_line())
+    }
+
+    fn provenance_line(&self) -> String {
         let r = self.result;
         let mut line = format!("method {}", r.method.as_str());
         if let Some(u) = &r.uncertainty {
@@ -113,6 +117,54 @@ impl Extrinsic<'_> {
         let _ = write!(line, ", delivered {}", r.delivered_at);
         line
     }
+}
+
+/// `text` as a YAML double-quoted scalar: always a string (a frame named `1` or `null` stays
+/// one), with `\\`, `"` and control characters escaped.
+fn yaml_string(text: &str) -> String {
+    let mut out = String::with_capacity(text.len() + 2);
+    out.push('"');
+    for c in text.chars() {
+        match c {
+            '"' => out.push_str("\\\""),
+            '\\' => out.push_str("\\\\"),
+            c if c.is_control() => {
+                let _ = write!(out, "\\u{:04x}", u32::from(c));
+            }
+            c => out.push(c),
+        }
+    }
+    out.push('"');
+    out
+}
+
+/// `text` escaped for an XML attribute value in double quotes.
+fn xml_attribute(text: &str) -> String {
+    let mut out = String::with_capacity(text.len());
+    for c in text.chars() {
+        match c {
+            '&' => out.push_str("&amp;"),
+            '<' => out.push_str("&lt;"),
+            '>' => out.push_str("&gt;"),
+            '"' => out.push_str("&quot;"),
+            '\'' => out.push_str("&apos;"),
+            c if c.is_control() => {
+                let _ = write!(out, "&#{};", u32::from(c));
+            }
+            c => out.push(c),
+        }
+    }
+    out
+}
+
+/// `text` safe inside a one-line YAML (`#`) or XML (`<!-- -->`) comment: no line breaks or other
+/// control characters, no `--`.
+fn comment_text(text: &str) -> String {
+    let flat: String = text
+        .chars()
+        .map(|c| if c.is_control() { ' ' } else { c })
+        .collect();
+    flat.replace("--", "- -")
 }
 
 /// Roll, pitch, yaw (fixed axes x, y, z: `R = Rz(yaw)·Ry(pitch)·Rx(roll)`), as URDF and ROS use.
@@ -173,10 +225,10 @@ pub fn render(format: ExportFormat, e: &Extrinsic<'_>) -> String {
                  # {made}\n\
                  transforms:\n\
                  - header:\n    frame_id: {parent}\n  child_frame_id: {child}\n  transform:\n    translation:\n      x: {tx:.9}\n      y: {ty:.9}\n      z: {tz:.9}\n    rotation:\n      x: {qx:.12}\n      y: {qy:.12}\n      z: {qz:.12}\n      w: {qw:.12}\n",
-                job = e.job_id,
+                job = comment_text(e.job_id),
                 made = e.provenance(),
-                parent = e.lidar_frame,
-                child = e.camera_frame,
+                parent = yaml_string(e.lidar_frame),
+                child = yaml_string(e.camera_frame),
                 tx = t.x,
                 ty = t.y,
                 tz = t.z,
@@ -195,10 +247,10 @@ pub fn render(format: ExportFormat, e: &Extrinsic<'_>) -> String {
                 t.x,
                 t.y,
                 t.z,
-                job = e.job_id,
+                job = comment_text(e.job_id),
                 made = e.provenance(),
-                parent = e.lidar_frame,
-                child = e.camera_frame,
+                parent = xml_attribute(e.lidar_frame),
+                child = xml_attribute(e.camera_frame),
             );
         }
         ExportFormat::OpencvYaml => {
@@ -212,10 +264,10 @@ pub fn render(format: ExportFormat, e: &Extrinsic<'_>) -> String {
                  distortion_model: \"{model}\"\n\
                  distortion_coefficients: !!opencv-matrix\n   rows: 1\n   cols: {nd}\n   dt: d\n   data: [ {dist} ]\n\
                  image_width: {w}\nimage_height: {h}\n",
-                job = e.job_id,
+                job = comment_text(e.job_id),
                 made = e.provenance(),
-                lidar = e.lidar_frame,
-                camera = e.camera_frame,
+                lidar = comment_text(e.lidar_frame),
+                camera = comment_text(e.camera_frame),
                 ext = matrix_rows(&m, 4)
                     .iter()
                     .map(|v| format!("{v:.12e}"))
@@ -300,6 +352,37 @@ mod tests {
     }
 
     #[test]
+    fn names_from_scans_cannot_break_out_of_yaml_xml_or_comments() {
+        assert_eq!(yaml_string("1"), "\"1\"");
+        assert_eq!(yaml_string("a\"b\\c\nd"), "\"a\\\"b\\\\c\\u000ad\"");
+        assert_eq!(
+            xml_attribute("a\"/><evil x='1'>&"),
+            "a&quot;/&gt;&lt;evil x=&apos;1&apos;&gt;&amp;"
+        );
+        assert_eq!(comment_text("alice\n- evil: 1 -->"), "alice - evil: 1 - ->");
+        let (pose, camera) = sample();
+        let mut delivered = result(pose);
+        delivered.submitted_by = Some("mallory\ntransforms: []\n-->".into());
+        let e = Extrinsic {
+            camera_frame: "cam\"2",
+            ..extrinsic(&delivered, &camera)
+        };
+        let tf = render(ExportFormat::TfStatic, &e);
+        // The name stays inside its comment line: one `transforms:` key, the comment then it.
+        let keys: Vec<&str> = tf.lines().filter(|l| !l.starts_with('#')).collect();
+        assert_eq!(
+            keys.iter().filter(|l| l.starts_with("transforms:")).count(),
+            1,
+            "{tf}"
+        );
+        assert!(tf.lines().take(3).nth(2) == Some("transforms:"), "{tf}");
+        assert!(tf.contains("child_frame_id: \"cam\\\"2\""), "{tf}");
+        let urdf = render(ExportFormat::Urdf, &e);
+        assert_eq!(urdf.matches("-->").count(), 1, "{urdf}");
+        assert!(urdf.contains("<child link=\"cam&quot;2\"/>"), "{urdf}");
+    }
+
+    #[test]
     fn file_names_are_safe_and_say_the_format() {
         assert_eq!(
             ExportFormat::Kitti.file_name("job_1-cam \"front\"/x"),
@@ -330,7 +413,10 @@ mod tests {
         let delivered = result(pose);
         let e = extrinsic(&delivered, &camera);
         let tf = render(ExportFormat::TfStatic, &e);
-        assert!(tf.contains("frame_id: velo_link") && tf.contains("child_frame_id: cam2_optical"));
+        assert!(
+            tf.contains("frame_id: \"velo_link\"")
+                && tf.contains("child_frame_id: \"cam2_optical\"")
+        );
         let t = pose.inverse().translation_m;
         assert!(tf.contains(&format!("x: {:.9}", t.x)), "{tf}");
         let kitti = render(ExportFormat::Kitti, &e);

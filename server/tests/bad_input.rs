@@ -9,6 +9,7 @@ use std::sync::atomic::{AtomicUsize, Ordering};
 
 use xrcal_server::ingest::{IngestError, decode_mcap};
 use xrcal_server::mcap_write::{ChunkCompression, write_messages};
+use xrcal_shared::protocol::ErrorCode;
 use xrcal_shared::scan::encode::{EncodedMessage, encode_scan};
 use xrcal_shared::scan::messages::{MessageKind, PointCloud2Msg};
 use xrcal_shared::scan::{ScanError, ScanLimits};
@@ -170,6 +171,36 @@ fn bad_scans_fail_with_typed_errors_and_bounded_memory() {
             true,
         ));
     }
+
+    // A camera frame id with a quote and a space: it would reach YAML and XML exports.
+    let mut renamed = synthesize(&SynthOptions {
+        image_width: 320,
+        image_height: 200,
+        ..SynthOptions::new(LidarPreset::Vlp16, 7)
+    })
+    .scan;
+    let old_name = renamed.cameras[0].name.clone();
+    let bad_name = "cam \"front\"".to_owned();
+    renamed.cameras[0].name = bad_name.clone();
+    for t in &mut renamed.transforms {
+        for frame in [&mut t.parent, &mut t.child] {
+            if *frame == old_name {
+                frame.clone_from(&bad_name);
+            }
+        }
+    }
+    let renamed = encode_scan(&renamed, 1_700_000_000_000_000_000).unwrap();
+    cases.push((
+        "a camera frame id that is not a name",
+        to_mcap(&renamed, ChunkCompression::Zstd),
+        |e| {
+            matches!(
+                e,
+                IngestError::Scan(ScanError::BadFrameId { role: "camera", .. })
+            ) && e.code() == ErrorCode::ScanInvalid
+        },
+        false,
+    ));
 
     let without_cloud: Vec<_> = messages
         .iter()

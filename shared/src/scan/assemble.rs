@@ -268,6 +268,7 @@ impl ScanAssembler {
         let Some((lidar_topic, lidar)) = self.lidar else {
             return Err(ScanError::NoPointCloud { found });
         };
+        check_frame_id("lidar", &lidar.frame_id)?;
         let mut warnings = Vec::new();
         if self.dropped_points > 0 {
             warnings.push(format!(
@@ -328,6 +329,7 @@ impl ScanAssembler {
             } else {
                 None
             };
+            check_frame_id("camera", &name)?;
             let camera_from_lidar_guess = tf::lookup(&self.transforms, &name, &lidar.frame_id)?;
             paired.push((
                 name,
@@ -384,4 +386,74 @@ fn compressed_encoding_name(data: &[u8]) -> String {
         _ => "unknown",
     }
     .to_owned()
+}
+
+/// Longest frame id accepted, in characters.
+pub const MAX_FRAME_ID_CHARS: usize = 256;
+
+/// Refuses a frame id that results and exports would carry but that is not a ROS-style name
+/// (letters, digits, `_`, `/`, and the `.` and `-` real drivers use): a quote, a space, a
+/// colon, a control character or markup in a frame id would otherwise reach YAML, XML and log
+/// lines. An empty id passes (exports then name the frame `lidar`, or by the camera).
+pub fn check_frame_id(role: &'static str, frame: &str) -> Result<(), ScanError> {
+    let bad = |reason: &'static str| ScanError::BadFrameId {
+        role,
+        frame: frame.chars().take(MAX_FRAME_ID_CHARS).collect(),
+        reason,
+        max_chars: MAX_FRAME_ID_CHARS,
+    };
+    if frame.chars().count() > MAX_FRAME_ID_CHARS {
+        return Err(bad("it is too long"));
+    }
+    if !frame
+        .chars()
+        .all(|c| c.is_ascii_alphanumeric() || matches!(c, '_' | '/' | '.' | '-'))
+    {
+        return Err(bad("it holds a character outside the allowed set"));
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn frame_ids_are_names_not_markup() {
+        for good in [
+            "velo_link",
+            "cam2_optical",
+            "LIDAR_TOP",
+            "/base_link",
+            "rs-128.front",
+            "",
+        ] {
+            assert_eq!(check_frame_id("camera", good), Ok(()), "{good}");
+        }
+        for bad in [
+            "cam \"x\"",
+            "a: b",
+            "<joint/>",
+            "x\ny",
+            "kamera_ü",
+            "tab\there",
+        ] {
+            assert!(
+                matches!(
+                    check_frame_id("camera", bad),
+                    Err(ScanError::BadFrameId { .. })
+                ),
+                "{bad:?}"
+            );
+        }
+        let long = "x".repeat(MAX_FRAME_ID_CHARS + 1);
+        let Err(ScanError::BadFrameId { frame, reason, .. }) = check_frame_id("lidar", &long)
+        else {
+            panic!("a long id passed");
+        };
+        assert_eq!(
+            (frame.len(), reason),
+            (MAX_FRAME_ID_CHARS, "it is too long")
+        );
+    }
 }

@@ -42,6 +42,17 @@ pub enum ScanError {
     /// Too many cameras.
     #[error("the scan has {cameras} cameras; at most {limit} are accepted")]
     TooManyCameras { cameras: usize, limit: usize },
+    /// A frame id the results would carry is not a ROS-style name.
+    #[error(
+        "the {role} frame id {frame:?} is not usable: {reason}; frame ids are up to {max_chars} \
+         of A–Z a–z 0–9 _ / . -"
+    )]
+    BadFrameId {
+        role: &'static str,
+        frame: String,
+        reason: &'static str,
+        max_chars: usize,
+    },
     /// A required point field is missing.
     #[error("the point cloud has no '{field}' field (it has {present:?})")]
     MissingPointField { field: String, present: Vec<String> },

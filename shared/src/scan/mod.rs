@@ -14,7 +14,7 @@ pub mod messages;
 mod pointcloud;
 pub mod tf;
 
-pub use assemble::ScanAssembler;
+pub use assemble::{MAX_FRAME_ID_CHARS, ScanAssembler, check_frame_id};
 pub use error::ScanError;
 pub use limits::ScanLimits;
 
