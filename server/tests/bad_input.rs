@@ -315,3 +315,53 @@ fn bad_scans_fail_with_typed_errors_and_bounded_memory() {
         );
     }
 }
+
+/// A scan's images together are capped before any is decoded, whatever the camera count: the
+/// pixels its intrinsics claim are summed first (H1: eight 7000×7000 cameras in a small file).
+#[test]
+fn the_images_of_a_scan_are_capped_together() {
+    let mut scan = synthesize(&SynthOptions {
+        image_width: 320,
+        image_height: 200,
+        ..SynthOptions::new(LidarPreset::Vlp16, 7)
+    })
+    .scan;
+    let fits = to_mcap(
+        &encode_scan(&scan, 1_700_000_000_000_000_000).unwrap(),
+        ChunkCompression::Zstd,
+    );
+    let pixels: u64 = scan
+        .cameras
+        .iter()
+        .map(|c| u64::from(c.image.width) * u64::from(c.image.height))
+        .sum();
+    let at = |limit: u64| ScanLimits {
+        max_total_image_pixels: limit,
+        ..ScanLimits::default()
+    };
+    assert!(
+        decode_mcap(&fits, &at(pixels)).is_ok(),
+        "at the cap is accepted"
+    );
+    assert!(matches!(
+        decode_mcap(&fits, &at(pixels - 1)),
+        Err(IngestError::Scan(ScanError::TooManyImagePixels { pixels: p, .. })) if p == pixels
+    ));
+    // Intrinsics that claim 9000 × 9000 (81 M, over the default 64 M) are refused on the claim,
+    // before the image is decoded: decoding it would have found a size mismatch instead.
+    scan.cameras[0].model.width = 9000;
+    scan.cameras[0].model.height = 9000;
+    let claims_more = to_mcap(
+        &encode_scan(&scan, 1_700_000_000_000_000_000).unwrap(),
+        ChunkCompression::Zstd,
+    );
+    let result = decode_mcap(&claims_more, &ScanLimits::default());
+    assert!(
+        matches!(
+            &result,
+            Err(IngestError::Scan(ScanError::TooManyImagePixels { pixels: p, limit }))
+                if *p >= 81_000_000 && *limit == 64_000_000
+        ),
+        "{result:?}"
+    );
+}

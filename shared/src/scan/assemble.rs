@@ -340,9 +340,26 @@ impl ScanAssembler {
                 camera_from_lidar_guess,
             ));
         }
+        // What the intrinsics claim is checked before any image is decoded; an image whose
+        // CameraInfo gives no size counts once decoded (so at most one image over the cap).
+        let limit = self.limits.max_total_image_pixels;
+        let too_many = |pixels: u64| ScanError::TooManyImagePixels { pixels, limit };
+        let claimed: u64 = paired
+            .iter()
+            .filter_map(|(_, _, _, _, model, _)| model.as_ref())
+            .map(|m| u64::from(m.width) * u64::from(m.height))
+            .sum();
+        if claimed > limit {
+            return Err(too_many(claimed));
+        }
+        let mut decoded_pixels: u64 = 0;
         let mut cameras = Vec::new();
         for (name, info_topic, info, pending, model, camera_from_lidar_guess) in paired {
             let (image_encoding, image) = pending.decode(&self.limits)?;
+            decoded_pixels += u64::from(image.width) * u64::from(image.height);
+            if decoded_pixels > limit {
+                return Err(too_many(decoded_pixels));
+            }
             let model = match model {
                 Some(model) => model,
                 None => model_for(&name, &info, image.width, image.height)?,

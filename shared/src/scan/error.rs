@@ -42,6 +42,12 @@ pub enum ScanError {
     /// Too many cameras.
     #[error("the scan has {cameras} cameras; at most {limit} are accepted")]
     TooManyCameras { cameras: usize, limit: usize },
+    /// The images together hold more pixels than [`super::ScanLimits::max_total_image_pixels`].
+    #[error(
+        "the scan's images hold {pixels} pixels together (at least); at most {limit} are \
+         accepted: send fewer cameras or smaller images"
+    )]
+    TooManyImagePixels { pixels: u64, limit: u64 },
     /// A frame id the results would carry is not a ROS-style name.
     #[error(
         "the {role} frame id {frame:?} is not usable: {reason}; frame ids are up to {max_chars} \

@@ -14,6 +14,9 @@ pub struct ScanLimits {
     pub max_points: u64,
     /// Most pixels in one image (`width × height`).
     pub max_image_pixels: u64,
+    /// Most pixels in all of a scan's images together: decoded to RGB they are held at once
+    /// (3 bytes each), so this bounds a scan's image memory whatever its camera count.
+    pub max_total_image_pixels: u64,
     /// Largest image side, in pixels.
     pub max_image_side: u32,
     /// Most cameras in one scan.
@@ -32,6 +35,8 @@ impl Default for ScanLimits {
             max_points: 4_000_000,
             // 12k × 4k, above any automotive camera today.
             max_image_pixels: 50_000_000,
+            // Eight 8-megapixel cameras (192 MB decoded); a rig of 6 × 1.4 MP holds 8.4 M.
+            max_total_image_pixels: 64_000_000,
             max_image_side: 16_384,
             max_cameras: 32,
             max_transforms: 4096,
