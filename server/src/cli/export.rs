@@ -2,10 +2,9 @@
 //! (`--server URL`, a token in `--token` or `XRCAL_TOKEN`: `GET /jobs/{id}/export`), or from the
 //! database itself (`--database URL`, the default without `--server`).
 
-use xrcal_shared::protocol::ApiError;
 use xrcal_shared::protocol::routes::{JobEndpoint, Route};
 
-use super::Failure;
+use super::{Failure, server_error};
 use crate::config::DEFAULT_DATABASE_URL;
 use crate::export::ExportFormat;
 use crate::service::exports::export_job;
@@ -64,10 +63,7 @@ async fn from_server(args: &ExportArgs, server: &str) -> Result<String, Failure>
             .await
             .map_err(|e| Failure::internal(&e.into(), false));
     }
-    let (code, message) = match response.json::<ApiError>().await {
-        Ok(body) => (body.error.code.as_str().to_owned(), body.error.message),
-        Err(_) => ("refused".to_owned(), "no message".to_owned()),
-    };
+    let (code, message) = server_error(response).await;
     let message = format!("the server answered {status} ({code}): {message}");
     Err(match status.as_u16() {
         404 | 409 => Failure::not_found(message),

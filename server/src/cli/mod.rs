@@ -87,6 +87,15 @@ pub(crate) struct Failure {
     as_json: bool,
 }
 
+/// The code and message of a server's JSON error answer (`refused` and `no message` when the
+/// body is not one), for the commands that talk to a server.
+pub(crate) async fn server_error(response: reqwest::Response) -> (String, String) {
+    match response.json::<xrcal_shared::protocol::ApiError>().await {
+        Ok(body) => (body.error.code.as_str().to_owned(), body.error.message),
+        Err(_) => ("refused".to_owned(), "no message".to_owned()),
+    }
+}
+
 impl Failure {
     pub(crate) fn usage(message: impl Into<String>) -> Self {
         Self {

@@ -8,9 +8,9 @@ use std::time::{Duration, Instant};
 use base64::Engine as _;
 use sha2::{Digest, Sha256};
 use xrcal_shared::protocol::routes::{JobEndpoint, Route};
-use xrcal_shared::protocol::{ApiError, JobResult, JobStatus, PendingResult, UploadResponse};
+use xrcal_shared::protocol::{JobResult, JobStatus, PendingResult, UploadResponse};
 
-use super::Failure;
+use super::{Failure, server_error};
 
 #[derive(Debug, clap::Args)]
 pub(crate) struct UploadArgs {
@@ -126,10 +126,7 @@ async fn post_with_retries(
             }
             Ok(r) => {
                 let status = r.status();
-                let (code, message) = match r.json::<ApiError>().await {
-                    Ok(body) => (body.error.code.as_str(), body.error.message),
-                    Err(_) => ("refused", "no message".to_owned()),
-                };
+                let (code, message) = server_error(r).await;
                 return Err(Failure::refused(format!(
                     "the server refused the scan ({status}, {code}): {message}"
                 )));

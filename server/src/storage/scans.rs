@@ -35,23 +35,26 @@ impl Store {
     /// The token whose secret hashes to `token_hash` (expired and revoked ones too: the caller
     /// decides, and says why).
     pub async fn find_token(&self, token_hash: &str) -> anyhow::Result<Option<TokenRecord>> {
-        let sql = format!("SELECT {TOKEN_COLUMNS} FROM tokens WHERE token_hash = $1");
-        let row = sqlx::query(AssertSqlSafe(sql))
-            .bind(token_hash)
-            .fetch_optional(&self.pool)
-            .await
-            .context("looking up a token")?;
-        row.as_ref().map(token_from_row).transpose()
+        self.token_where("token_hash", token_hash).await
     }
 
     /// The token with this id.
     pub async fn get_token(&self, token_id: &str) -> anyhow::Result<Option<TokenRecord>> {
-        let sql = format!("SELECT {TOKEN_COLUMNS} FROM tokens WHERE token_id = $1");
+        self.token_where("token_id", token_id).await
+    }
+
+    /// The token whose unique `column` (a name from this file, never input) holds `value`.
+    async fn token_where(
+        &self,
+        column: &'static str,
+        value: &str,
+    ) -> anyhow::Result<Option<TokenRecord>> {
+        let sql = format!("SELECT {TOKEN_COLUMNS} FROM tokens WHERE {column} = $1");
         let row = sqlx::query(AssertSqlSafe(sql))
-            .bind(token_id)
+            .bind(value)
             .fetch_optional(&self.pool)
             .await
-            .with_context(|| format!("reading token {token_id}"))?;
+            .with_context(|| format!("looking up a token by {column}"))?;
         row.as_ref().map(token_from_row).transpose()
     }
 
