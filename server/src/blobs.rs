@@ -27,6 +27,13 @@ pub trait BlobStore: Send + Sync + std::fmt::Debug {
     ) -> BoxFuture<'a, anyhow::Result<Vec<(String, SystemTime)>>>;
 }
 
+/// Bytes free to this process on the file system of `dir` (the staging folder, where every
+/// upload lands first).
+pub fn free_bytes_at(dir: &Path) -> std::io::Result<u64> {
+    let stats = rustix::fs::statvfs(dir)?;
+    Ok(stats.f_bavail.saturating_mul(stats.f_frsize))
+}
+
 /// The one naming scheme of the blobs a scan leads to.
 pub mod keys {
     /// The folder of uploaded scans (the janitor sweeps it for orphans).
@@ -127,13 +134,15 @@ impl BlobStore for LocalBlobs {
                 .staging
                 .join(format!("put-{}", crate::ids::random_text(16)?));
             tokio::task::spawn_blocking(move || {
-                std::fs::write(&temp, &bytes)
-                    .with_context(|| format!("writing {}", temp.display()))?;
-                let moved = move_into_place(&temp, &target);
-                if moved.is_err() {
+                let written = std::fs::write(&temp, &bytes)
+                    .with_context(|| format!("writing {}", temp.display()))
+                    .and_then(|()| move_into_place(&temp, &target));
+                if written.is_err() {
+                    // A full disk leaves a partial temp file: it goes at once, not at the
+                    // janitor's next round.
                     let _ignored = std::fs::remove_file(&temp);
                 }
-                moved
+                written
             })
             .await?
         })

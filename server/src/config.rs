@@ -35,6 +35,8 @@ pub struct StorageConfig {
     /// (an upload cut off between storing its blob and committing its row, by a crash). Long
     /// enough that no upload still in progress, on any replica, is that old.
     pub orphan_age: Duration,
+    /// `/readyz` reports `storage_full` while the staging folder's file system has less free.
+    pub min_free_bytes: u64,
 }
 
 /// Upload limits.
@@ -52,6 +54,14 @@ pub struct UploadConfig {
     /// After [`Self::body_idle_timeout`] from its start, an upload must have averaged at least
     /// this many bytes per second.
     pub min_bytes_per_sec: f64,
+}
+
+/// Memory for work on whole scans.
+#[derive(Debug, Clone)]
+pub struct MemoryConfig {
+    /// Bytes that decoding uploads, meshing, refinements and overlays may hold together on the
+    /// heap for their scans ([`crate::budget::MemoryBudget`]); a task waits for its share.
+    pub scan_budget_bytes: u64,
 }
 
 /// The background work queue.
@@ -93,6 +103,8 @@ pub struct ServiceConfig {
     pub queue: QueueConfig,
     /// Sessions.
     pub session: SessionConfig,
+    /// Memory for work on whole scans.
+    pub memory: MemoryConfig,
 }
 
 /// Default database URL.
@@ -167,6 +179,9 @@ impl ServiceConfig {
                     .or_else(|| std::env::var("XRCAL_BLOBS_URL").ok())
                     .unwrap_or_else(|| DEFAULT_BLOBS_URL.to_owned()),
                 orphan_age: env_secs("XRCAL_ORPHAN_BLOB_AGE_SECS", 3600.0)?,
+                min_free_bytes: env_parse::<u64>("XRCAL_MIN_FREE_DISK_MIB")?
+                    .unwrap_or(64)
+                    .saturating_mul(1 << 20),
             },
             upload: UploadConfig {
                 max_bytes: env_parse("XRCAL_UPLOAD_MAX_BYTES")?.unwrap_or(256 << 20),
@@ -186,6 +201,11 @@ impl ServiceConfig {
                 claim_lease: env_secs("XRCAL_CLAIM_LEASE_SECS", 15.0 * 60.0)?,
                 max_per_job: env_parse("XRCAL_MAX_SESSIONS_PER_JOB")?.unwrap_or(4),
                 max_per_token: env_parse("XRCAL_MAX_SESSIONS_PER_TOKEN")?.unwrap_or(16),
+            },
+            memory: MemoryConfig {
+                scan_budget_bytes: env_parse::<u64>("XRCAL_SCAN_MEMORY_MIB")?
+                    .unwrap_or(384)
+                    .saturating_mul(1 << 20),
             },
         })
     }

@@ -3,6 +3,7 @@
 
 pub mod auth;
 pub mod blobs;
+pub mod budget;
 pub mod cli;
 pub mod clock;
 pub mod config;

@@ -427,9 +427,18 @@ async fn check_log(
     initial: &Value,
 ) -> anyhow::Result<()> {
     let log = store.load_session(job_id).await?;
+    // Edits up to a snapshot are read through it.
+    let after = log.snapshot.as_ref().map_or(0, |(seq, model)| {
+        assert_eq!(
+            model.last_seq(),
+            *seq,
+            "the snapshot is the model after its seq"
+        );
+        *seq
+    });
     let seqs: Vec<u64> = log.edits.iter().map(|(seq, _)| *seq).collect();
     ensure!(
-        seqs == (1..=last_seq).collect::<Vec<_>>(),
+        seqs == (after + 1..=last_seq).collect::<Vec<_>>(),
         "the log holds seqs {:?}…{:?} ({} edits), expected 1..={last_seq}",
         seqs.first(),
         seqs.last(),

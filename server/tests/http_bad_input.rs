@@ -836,5 +836,350 @@ async fn slow_clients(db: &TestDb) -> anyhow::Result<()> {
 
 backend_tests!(
     bad_requests_are_refused_and_store_nothing,
-    uploads_are_rate_limited_per_token
+    uploads_are_rate_limited_per_token,
+    long_sessions_are_rebuilt_from_a_snapshot,
 );
+
+/// M3: a long session is stored as a snapshot every 256 edits, so a rebuild (a reconnect, a
+/// refinement, a submit) reads one snapshot and at most 256 edits after it, and gets exactly the
+/// state the whole log gives.
+async fn long_sessions_are_rebuilt_from_a_snapshot(db: &TestDb) -> anyhow::Result<()> {
+    use xrcal_shared::protocol::{SNAPSHOT_EVERY_EDITS, SessionModel};
+    let server = TestServer::start(db, |_| {}).await;
+    let vehicle = server.token(Role::Vehicle, Some("car-1"), "car 1").await;
+    let alice = server.token(Role::Staff, None, "alice").await;
+    let (status, upload) = server
+        .upload(&vehicle, synthetic_scan_bytes(43), None)
+        .await;
+    assert_eq!(status, 201, "{upload}");
+    let job_id = upload["jobs"][0]["job_id"].as_str().unwrap().to_owned();
+    server.wait_meshed(&job_id, &alice).await;
+    assert_eq!(server.job_action(&job_id, "claim", &alice).await.0, 200);
+    let mut session = server.session(&job_id, &alice).await;
+    let initial = session.next().await["state"]["camera_from_lidar"].clone();
+    let job = server.state.store.get_job(&job_id).await?.unwrap();
+    let mut whole_log = SessionModel::new(job.initial_pose);
+    let last_seq = 2 * SNAPSHOT_EVERY_EDITS + 88;
+    for seq in 1..=last_seq {
+        let edit = match seq % 50 {
+            10 => {
+                json!({"add_anchor": {"id": format!("a{seq}"), "point_in_lidar": [5, 1, 0], "pixel": [10, seq]}})
+            }
+            20 | 21 => json!({"undo": {}}),
+            22 => json!({"redo": {}}),
+            _ => {
+                json!({"set_pose": {"camera_from_lidar": common::server::shifted_pose(&initial, seq as f64 * 1e-4)}})
+            }
+        };
+        session.send(json!({"seq": seq, "edit": edit})).await;
+        // An undo or redo is answered with the state it leads to, then the ack.
+        loop {
+            let frame = session.next().await;
+            if frame.get("state").is_none() {
+                assert_eq!(frame, json!({"ack": seq}), "edit {seq}");
+                break;
+            }
+        }
+        whole_log.apply(seq, &serde_json::from_value::<Edit>(edit)?)?;
+    }
+    session.close().await;
+
+    let log = server.state.store.load_session(&job_id).await?;
+    let (snapshot_seq, _) = log.snapshot.as_ref().expect("a snapshot after 600 edits");
+    assert_eq!(*snapshot_seq, 2 * SNAPSHOT_EVERY_EDITS);
+    assert_eq!(
+        log.edits.len() as u64,
+        last_seq - snapshot_seq,
+        "only the tail is read"
+    );
+    let rebuilt = xrcal_server::service::sessions::load_model(&server.state, &job).await?;
+    assert_eq!(
+        rebuilt, whole_log,
+        "snapshot + tail = the whole log, undo history included"
+    );
+    let mut again = server.session(&job_id, &alice).await;
+    assert_eq!(
+        again.next().await["state"],
+        serde_json::to_value(whole_log.snapshot())?
+    );
+    again.close().await;
+    Ok(())
+}
+
+/// The server's peak resident memory (VmHWM), in bytes.
+fn peak_rss_bytes(pid: u32) -> anyhow::Result<u64> {
+    let status = std::fs::read_to_string(format!("/proc/{pid}/status"))?;
+    let kib: u64 = status
+        .lines()
+        .find_map(|l| l.strip_prefix("VmHWM:"))
+        .and_then(|v| v.trim().trim_end_matches("kB").trim().parse().ok())
+        .ok_or_else(|| anyhow::anyhow!("no VmHWM in /proc/{pid}/status"))?;
+    Ok(kib * 1024)
+}
+
+/// H1: the table's bombs, four at once of each kind, keep a real `xrcal serve`'s peak RSS under
+/// the 680 MiB of docs/performance.md: scans at the pixel cap wait for their share of the
+/// memory budget, junk chunks are never decompressed, and too much to decompress is refused on
+/// the claims. Then every accepted scan is meshed, which decodes it again within the budget.
+#[tokio::test(flavor = "multi_thread", worker_threads = 4)]
+async fn four_bombs_at_once_stay_within_the_memory_budget() {
+    common::db::run_on(
+        xrcal_server::storage::Backend::Sqlite,
+        "bombs",
+        bombs_stay_within_the_budget,
+    )
+    .await;
+}
+
+async fn bombs_stay_within_the_budget(db: &TestDb) -> anyhow::Result<()> {
+    use common::bombs::{junk_topic_bomb, solid_cameras_scan, used_schema_bomb};
+    const RSS_BUDGET_BYTES: u64 = 680 << 20;
+    let dir = common::temp_dir("bombs");
+    let store = db.store().await;
+    let vehicle = common::child::token(&store, Role::Vehicle, Some("car-b"), "car-b").await?;
+    let staff = common::child::token(&store, Role::Staff, None, "staff").await?;
+    let bombs: Vec<(&str, Vec<u8>, u16)> = tokio::task::spawn_blocking(|| {
+        vec![
+            // 62.7 M pixels, under the 64 M cap: 188 MB decoded per scan.
+            (
+                "8 solid 2800x2800 cameras",
+                solid_cameras_scan(11, 8, 2800),
+                201,
+            ),
+            (
+                "2 x 120 MiB of zeros on a junk topic",
+                junk_topic_bomb(12, 2, 120 << 20),
+                201,
+            ),
+            (
+                "3 x 180 MiB of zeros as point clouds",
+                used_schema_bomb(13, 3, 180 << 20),
+                422,
+            ),
+        ]
+    })
+    .await?;
+    let server =
+        common::child::ChildServer::start(&db.url, &dir.join("blobs"), &dir, "bombs", &[]).await?;
+    let mut jobs = Vec::new();
+    for (what, bytes, expected) in &bombs {
+        let mut uploads = tokio::task::JoinSet::new();
+        for i in 0..4 {
+            let (http, base, token) = (server.http.clone(), server.base.clone(), vehicle.clone());
+            let (bytes, key) = (bytes.clone(), format!("{what} {i}"));
+            uploads.spawn(
+                async move { common::child::upload(&http, &base, &token, &key, bytes).await },
+            );
+        }
+        while let Some(answer) = uploads.join_next().await {
+            let (status, body, _) = answer?.map_err(anyhow::Error::msg)?;
+            anyhow::ensure!(
+                status == *expected,
+                "{what} ({} bytes): {status} {body}, expected {expected}",
+                bytes.len()
+            );
+            if status == 201 {
+                jobs.extend(body["jobs"].as_array().into_iter().flatten().cloned());
+            }
+        }
+        eprintln!(
+            "{what} ({} bytes) x 4: {expected}; peak RSS so far {} MiB",
+            bytes.len(),
+            peak_rss_bytes(server.pid)? >> 20
+        );
+    }
+    for job in &jobs {
+        let job_id = job["job_id"].as_str().unwrap_or_default();
+        server
+            .wait_job(job_id, &staff, std::time::Duration::from_secs(240), |j| {
+                j["status"] == "ready"
+            })
+            .await?;
+    }
+    let peak = peak_rss_bytes(server.pid)?;
+    eprintln!(
+        "peak RSS after {} jobs meshed: {} MiB (budget {} MiB)",
+        jobs.len(),
+        peak >> 20,
+        RSS_BUDGET_BYTES >> 20
+    );
+    anyhow::ensure!(
+        peak < RSS_BUDGET_BYTES,
+        "the server's peak RSS was {} MiB, over {} MiB",
+        peak >> 20,
+        RSS_BUDGET_BYTES >> 20
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+    Ok(())
+}
+
+/// A small tmpfs, unmounted (lazily) when dropped.
+struct SmallDisk(std::path::PathBuf);
+
+impl SmallDisk {
+    /// Mounts a tmpfs of `size_mib` at `at`; `None` (with the reason) where mounting is not
+    /// allowed (not root).
+    fn mount(at: &std::path::Path, size_mib: u32) -> Option<Self> {
+        std::fs::create_dir_all(at).ok()?;
+        let output = std::process::Command::new("mount")
+            .args(["-t", "tmpfs", "-o", &format!("size={size_mib}m"), "tmpfs"])
+            .arg(at)
+            .output()
+            .ok()?;
+        if !output.status.success() {
+            eprintln!(
+                "SKIP: cannot mount a tmpfs at {} (needs root): {}",
+                at.display(),
+                String::from_utf8_lossy(&output.stderr).trim()
+            );
+            return None;
+        }
+        Some(Self(at.to_path_buf()))
+    }
+
+    /// Writes a file until the disk is full; returns its path.
+    fn fill(&self) -> std::path::PathBuf {
+        use std::io::Write as _;
+        let path = self.0.join("filler");
+        let mut file = std::fs::File::create(&path).unwrap();
+        let block = vec![0xA5u8; 64 << 10];
+        while file
+            .write_all(&block)
+            .and_then(|()| file.sync_data())
+            .is_ok()
+        {}
+        path
+    }
+}
+
+impl Drop for SmallDisk {
+    fn drop(&mut self) {
+        let _ = std::process::Command::new("umount")
+            .arg("-l")
+            .arg(&self.0)
+            .status();
+    }
+}
+
+/// L6: with the data folder's disk full (blobs and SQLite on a 24 MiB tmpfs), an upload is
+/// answered 507 `storage_full`, stores nothing and leaves no staging file; an edit gets an error
+/// frame `storage_full` before the socket closes; `/readyz` answers 503 `storage_full`; once
+/// space is freed everything works again.
+#[tokio::test(flavor = "multi_thread", worker_threads = 4)]
+async fn a_full_disk_is_answered_507_and_reported_by_readyz() {
+    let dir = common::temp_dir("disk-full");
+    let Some(disk) = SmallDisk::mount(&dir.join("data"), 24) else {
+        return;
+    };
+    let result = full_disk_checks(&dir, &disk).await;
+    drop(disk);
+    result.unwrap();
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// The pose of a session's first `state` frame.
+fn state_pose(frame: &Option<Value>) -> anyhow::Result<Value> {
+    frame
+        .as_ref()
+        .map(|f| f["state"]["camera_from_lidar"].clone())
+        .filter(Value::is_array)
+        .ok_or_else(|| anyhow::anyhow!("no state frame first: {frame:?}"))
+}
+
+async fn full_disk_checks(dir: &std::path::Path, disk: &SmallDisk) -> anyhow::Result<()> {
+    use anyhow::ensure;
+    let database_url = format!("sqlite://{}/xrcal.db", disk.0.display());
+    let blobs = disk.0.join("blobs");
+    let server = common::child::ChildServer::start(
+        &database_url,
+        &blobs,
+        dir,
+        "disk-full",
+        &[("XRCAL_MIN_FREE_DISK_MIB", "4")],
+    )
+    .await?;
+    let store = xrcal_server::storage::Store::connect(&database_url).await?;
+    let vehicle = common::child::token(&store, Role::Vehicle, Some("car-f"), "car-f").await?;
+    let staff = common::child::token(&store, Role::Staff, None, "staff").await?;
+    let scan = synthetic_scan_bytes(31);
+    let upload = |key: &'static str| {
+        let (http, base, token, scan) = (
+            server.http.clone(),
+            server.base.clone(),
+            vehicle.clone(),
+            scan.clone(),
+        );
+        async move { common::child::upload(&http, &base, &token, key, scan).await }
+    };
+    let (status, first, _) = upload("before").await.map_err(anyhow::Error::msg)?;
+    ensure!(status == 201, "{status} {first}");
+    let job_id = first["jobs"][0]["job_id"]
+        .as_str()
+        .unwrap_or_default()
+        .to_owned();
+    server
+        .wait_job(&job_id, &staff, std::time::Duration::from_secs(60), |j| {
+            j["status"] == "ready"
+        })
+        .await?;
+    let (status, claim) = server
+        .post_empty(&format!("/api/v1/jobs/{job_id}/claim"), &staff)
+        .await?;
+    ensure!(status == 200, "claim: {status} {claim}");
+    let mut socket = server.session(&job_id, &staff).await?;
+    let timeout = std::time::Duration::from_secs(10);
+    let state = common::child::next_json(&mut socket, timeout).await?;
+    let (_, before) = server.get_json("/api/v1/jobs?limit=100", &staff).await?;
+
+    let filler = disk.fill();
+    let (status, ready) = server.get_json("/readyz", "").await?;
+    ensure!(
+        status == 503 && ready["error"]["code"] == "storage_full",
+        "readyz on a full disk: {status} {ready}"
+    );
+    let (status, refused, _) = upload("during").await.map_err(anyhow::Error::msg)?;
+    ensure!(
+        status == 507 && refused["error"]["code"] == "storage_full",
+        "upload on a full disk: {status} {refused}"
+    );
+    let staged: Vec<_> = std::fs::read_dir(blobs.join(".staging"))?
+        .flatten()
+        .map(|e| e.file_name())
+        .collect();
+    ensure!(staged.is_empty(), "staging files left behind: {staged:?}");
+    let initial = state_pose(&state)?;
+    // Enough edits to outgrow what SQLite's WAL has room for in pages it already holds.
+    let mut refusal = None;
+    for seq in 1..=2000u64 {
+        let pose = common::server::shifted_pose(&initial, seq as f64 * 1e-4);
+        let edit = json!({"seq": seq, "edit": {"set_pose": {"camera_from_lidar": pose}}});
+        if common::child::send_json(&mut socket, &edit).await.is_err() {
+            break;
+        }
+        match common::child::next_json(&mut socket, timeout).await? {
+            Some(frame) if frame.get("ack").is_some() => {}
+            other => {
+                refusal = other;
+                break;
+            }
+        }
+    }
+    ensure!(
+        refusal
+            .as_ref()
+            .is_some_and(|f| f["error"]["code"] == "storage_full"),
+        "an edit on a full disk: {refusal:?}"
+    );
+    let (_, during) = server.get_json("/api/v1/jobs?limit=100", &staff).await?;
+    ensure!(
+        during["jobs"] == before["jobs"],
+        "the refused upload stored something: {during}"
+    );
+
+    std::fs::remove_file(filler)?;
+    let (status, ready) = server.get_json("/readyz", "").await?;
+    ensure!(status == 200, "readyz once space is free: {status} {ready}");
+    let (status, after, _) = upload("after").await.map_err(anyhow::Error::msg)?;
+    ensure!(status == 201, "upload once space is free: {status} {after}");
+    Ok(())
+}

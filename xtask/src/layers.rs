@@ -22,6 +22,7 @@ pub const SERVER_LAYERS: &[&[&str]] = &[
         "metrics",
         "render",
         "threads",
+        "budget",
     ],
     // Durable state.
     &["storage", "blobs"],

@@ -6,6 +6,7 @@ use std::sync::Arc;
 use anyhow::Context;
 
 use super::Failure;
+use crate::budget::MemoryBudget;
 use crate::config::ServiceConfig;
 use crate::http::app;
 use crate::http::listener::{ConnectionLimits, serve as serve_http};
@@ -45,9 +46,11 @@ pub async fn build_state(config: ServiceConfig) -> anyhow::Result<AppState> {
         config.upload.per_minute,
         config.upload.burst,
     ));
+    let scan_memory = MemoryBudget::new(config.memory.scan_budget_bytes);
     Ok(AppState {
         store,
         blobs,
+        scan_memory,
         config: Arc::new(config),
         notifier: Notifier::new(),
         metrics: Arc::new(Metrics::default()),

@@ -7,6 +7,7 @@ use axum::response::{IntoResponse, Response};
 
 use xrcal_shared::protocol::{ErrorCode, HealthStatus};
 
+use crate::blobs::free_bytes_at;
 use crate::service::{AppError, AppState};
 
 /// The process is up.
@@ -17,17 +18,32 @@ pub async fn healthz() -> Json<HealthStatus> {
     })
 }
 
-/// The database is reachable.
+/// The database is reachable and the staging folder has room for uploads.
 #[utoipa::path(get, path = "/readyz", tag = "operations", security(()),
-    responses((status = 200, description = "ready"), (status = 503, description = "the database is unreachable")))]
+    responses((status = 200, description = "ready"),
+        (status = 503, description = "the database is unreachable (`unavailable`), or the disk is full (`storage_full`)")))]
 pub async fn readyz(State(state): State<AppState>) -> Response {
-    if state.store.ping().await {
-        Json(HealthStatus {
+    if !state.store.ping().await {
+        return AppError::new(ErrorCode::Unavailable, "the database is unreachable")
+            .into_response();
+    }
+    let staging = state.blobs.staging_dir().to_path_buf();
+    let free = tokio::task::spawn_blocking(move || free_bytes_at(&staging)).await;
+    let min_free = state.config.storage.min_free_bytes;
+    match free {
+        Ok(Ok(free_bytes)) if free_bytes < min_free => AppError::with_status(
+            503,
+            ErrorCode::StorageFull,
+            format!(
+                "only {free_bytes} bytes are free for uploads, below the {min_free} this server \
+                 needs (XRCAL_MIN_FREE_DISK_MIB); an operator must free space"
+            ),
+        )
+        .into_response(),
+        _ => Json(HealthStatus {
             status: "ready".to_owned(),
         })
-        .into_response()
-    } else {
-        AppError::new(ErrorCode::Unavailable, "the database is unreachable").into_response()
+        .into_response(),
     }
 }
 

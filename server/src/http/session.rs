@@ -174,7 +174,17 @@ where
         };
         let Some(message) = message else { break };
         let reply = match message? {
-            Message::Text(body) => editor.receive(body.as_str()).await?,
+            Message::Text(body) => match editor.receive(body.as_str()).await {
+                Ok(reply) => reply,
+                Err(failure) => {
+                    // Logged once here; the client reads the code (storage full, database
+                    // unreachable, a failure) and keeps its unacknowledged edits to resend.
+                    let error = AppError::internal(&failure);
+                    let frame = error_frame(error.code(), error.body().message);
+                    send(&mut socket, &frame).await?;
+                    return close(&mut socket, close_code::ERROR, "the server failed").await;
+                }
+            },
             Message::Close(_) => break,
             Message::Ping(_) | Message::Pong(_) => continue,
             Message::Binary(_) => SessionEditor::binary_frame(),

@@ -79,7 +79,13 @@ impl AppError {
             })
         });
         tracing::error!(error = format!("{error:#}"), "request failed");
-        if is_database_outage {
+        if is_storage_full(error) {
+            Self::new(
+                ErrorCode::StorageFull,
+                "the server's disk is full, so nothing was stored; retry later (an operator must \
+                 free space)",
+            )
+        } else if is_database_outage {
             Self::new(
                 ErrorCode::Unavailable,
                 "the database is unreachable; retry in a few seconds",
@@ -115,6 +121,24 @@ impl AppError {
             message: self.message.clone(),
         }
     }
+}
+
+/// Whether a failure is a full disk: `ENOSPC` or `EDQUOT` from a file write, SQLite's
+/// `SQLITE_FULL` (13), PostgreSQL's `disk_full` (53100).
+pub fn is_storage_full(error: &anyhow::Error) -> bool {
+    error.chain().any(|cause| {
+        if let Some(io) = cause.downcast_ref::<std::io::Error>() {
+            return matches!(
+                io.kind(),
+                std::io::ErrorKind::StorageFull | std::io::ErrorKind::QuotaExceeded
+            );
+        }
+        if let Some(sqlx::Error::Database(database)) = cause.downcast_ref::<sqlx::Error>() {
+            return matches!(database.code().as_deref(), Some("13" | "53100"))
+                || database.message().contains("database or disk is full");
+        }
+        false
+    })
 }
 
 impl From<anyhow::Error> for AppError {

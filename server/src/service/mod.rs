@@ -4,6 +4,7 @@
 
 pub mod access;
 pub mod claims;
+pub mod decoding;
 pub mod error;
 pub mod exports;
 pub mod overlays;
@@ -17,6 +18,7 @@ use std::sync::Arc;
 pub use error::{ApiResult, AppError};
 
 use crate::blobs::BlobStore;
+use crate::budget::MemoryBudget;
 use crate::config::ServiceConfig;
 use crate::metrics::{Metrics, RateLimiter};
 use crate::notify::Notifier;
@@ -40,6 +42,8 @@ pub struct AppState {
     pub upload_limiter: Arc<RateLimiter>,
     /// The calibration sessions open in this process, by job and token.
     pub sessions: Arc<sessions::OpenSessions>,
+    /// The heap that work on whole scans may hold together.
+    pub scan_memory: Arc<MemoryBudget>,
 }
 
 impl AppState {

@@ -3,14 +3,14 @@
 use serde::Deserialize;
 use xrcal_shared::pose::RigidTransform;
 use xrcal_shared::protocol::ErrorCode;
-use xrcal_shared::scan::{RgbImage, ScanLimits};
+use xrcal_shared::scan::RgbImage;
 
 use super::access::{OBSERVERS, job_for_role};
-use super::scans::stored_scan_bytes;
+use super::decoding::BudgetedScan;
+use super::scans::decode_stored_scan;
 use super::sessions::load_model;
 use super::{ApiResult, AppError, AppState};
 use crate::auth::Principal;
-use crate::ingest::decode_mcap;
 use crate::render::overlay::draw_overlay;
 
 /// Which pose to draw through.
@@ -56,7 +56,7 @@ pub async fn overlay_png(
             })?,
     };
     let model = job.camera_model;
-    let scan_bytes = stored_scan_bytes(state, &job.scan_id)
+    let decoded = decode_stored_scan(state, &job.scan_id)
         .await
         .map_err(|e| AppError::internal(&e.into()))?;
     let png_bytes = state
@@ -65,7 +65,11 @@ pub async fn overlay_png(
         .await?
         .ok_or_else(|| anyhow::anyhow!("blob {image_key} is missing"))?;
     let png = tokio::task::spawn_blocking(move || -> anyhow::Result<Vec<u8>> {
-        let scan = decode_mcap(&scan_bytes, &ScanLimits::default())?;
+        // The reservation lives as long as the scan.
+        let BudgetedScan {
+            scan,
+            reservation: _held,
+        } = decoded;
         let decoded =
             image::load_from_memory_with_format(&png_bytes, image::ImageFormat::Png)?.into_rgb8();
         let image = RgbImage {

@@ -3,16 +3,18 @@
 //! stored for a refused scan.
 
 use std::path::{Path, PathBuf};
+use std::sync::Arc;
 
 use xrcal_shared::pose::PoseMatrix;
 use xrcal_shared::protocol::UploadResponse;
 use xrcal_shared::scan::{Scan, ScanLimits};
 
+use super::decoding::{BudgetedScan, decode_within_budget};
 use super::{AppError, AppState};
 use crate::blobs::keys;
 use crate::clock::now_ms;
 use crate::ids::{IdKind, new_id};
-use crate::ingest::{IngestError, decode_mcap};
+use crate::ingest::IngestError;
 use crate::storage::{InsertScan, JobFrames, NewJob, NewScan};
 
 /// A scan streamed to a staging file, not yet committed.
@@ -87,16 +89,16 @@ pub async fn commit_scan(
         ..ScanLimits::default()
     };
     let path = staged.path.clone();
-    let decoded =
-        tokio::task::spawn_blocking(move || -> anyhow::Result<Result<Scan, IngestError>> {
-            let bytes = std::fs::read(&path)?;
-            Ok(decode_mcap(&bytes, &limits))
-        })
-        .await
-        .map_err(|e| CommitError::Internal(e.into()))
-        .and_then(|r| r.map_err(CommitError::Internal));
-    let scan = match decoded {
-        Ok(Ok(scan)) => scan,
+    let budget = Arc::clone(&state.scan_memory);
+    let size_bytes = staged.size_bytes;
+    let decoded = tokio::task::spawn_blocking(move || {
+        decode_within_budget(&budget, size_bytes, || Ok(std::fs::read(&path)?), &limits)
+    })
+    .await
+    .map_err(|e| CommitError::Internal(e.into()))
+    .and_then(|r| r.map_err(CommitError::Internal));
+    let decoded = match decoded {
+        Ok(Ok(decoded)) => decoded,
         Ok(Err(invalid)) => {
             remove_quietly(&staged.path);
             return Err(CommitError::Invalid(invalid));
@@ -106,7 +108,8 @@ pub async fn commit_scan(
             return Err(e);
         }
     };
-    let result = store_scan(state, vehicle_id, idempotency_key, &staged, &scan).await;
+    let result = store_scan(state, vehicle_id, idempotency_key, &staged, &decoded.scan).await;
+    drop(decoded);
     remove_quietly(&staged.path);
     result.map_err(CommitError::Internal)
 }
@@ -120,25 +123,56 @@ pub enum StoredScanError {
     /// The database or the blob store failed: worth retrying.
     #[error(transparent)]
     Unavailable(#[from] anyhow::Error),
+    /// The stored file no longer decodes (it did at upload): reading again will not help.
+    #[error("the stored scan does not decode: {0}")]
+    Invalid(IngestError),
 }
 
-/// The MCAP bytes of a stored scan, as uploaded.
-pub async fn stored_scan_bytes(
+/// A stored scan, decoded within the server's memory budget (waiting for its share).
+pub async fn decode_stored_scan(
     state: &AppState,
     scan_id: &str,
-) -> Result<Vec<u8>, StoredScanError> {
+) -> Result<BudgetedScan, StoredScanError> {
     let scan = state
         .store
         .get_scan(scan_id)
         .await?
         .ok_or_else(|| StoredScanError::Missing(format!("scan {scan_id} has no row")))?;
-    state.blobs.get(&scan.blob_key).await?.ok_or_else(|| {
-        StoredScanError::Missing(format!(
-            "the blob {} of scan {scan_id} is missing",
-            scan.blob_key
-        ))
+    let blobs = Arc::clone(&state.blobs);
+    let budget = Arc::clone(&state.scan_memory);
+    let runtime = tokio::runtime::Handle::current();
+    let size_hint = u64::try_from(scan.size_bytes).unwrap_or(0);
+    let key = scan.blob_key.clone();
+    let decoded = tokio::task::spawn_blocking(move || {
+        decode_within_budget(
+            &budget,
+            size_hint,
+            || {
+                runtime
+                    .block_on(blobs.get(&key))?
+                    .ok_or_else(|| anyhow::Error::new(MissingBlob(key.clone())))
+            },
+            &ScanLimits::default(),
+        )
     })
+    .await
+    .map_err(|e| StoredScanError::Unavailable(e.into()))?;
+    match decoded {
+        Ok(Ok(decoded)) => Ok(decoded),
+        Ok(Err(invalid)) => Err(StoredScanError::Invalid(invalid)),
+        Err(e) => Err(match e.downcast::<MissingBlob>() {
+            Ok(MissingBlob(key)) => {
+                StoredScanError::Missing(format!("the blob {key} of scan {scan_id} is missing"))
+            }
+            Err(e) => StoredScanError::Unavailable(e),
+        }),
+    }
 }
+
+/// A scan row whose blob is gone.
+#[derive(Debug, thiserror::Error)]
+#[error("the blob {0} is missing")]
+struct MissingBlob(String);
 
 /// Commits a decoded scan: its blob first (a crash after it leaves an orphan file, never a row
 /// without its blob), then its rows in one transaction.

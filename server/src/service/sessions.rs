@@ -6,7 +6,9 @@ use std::collections::HashMap;
 use std::sync::{Arc, Mutex};
 use std::time::Instant;
 
-use xrcal_shared::protocol::{ClientFrame, Edit, ErrorBody, ErrorCode, ServerFrame, SessionModel};
+use xrcal_shared::protocol::{
+    ClientFrame, Edit, ErrorBody, ErrorCode, SNAPSHOT_EVERY_EDITS, ServerFrame, SessionModel,
+};
 
 use super::claims::check_holder;
 use super::{ApiResult, AppError, AppState};
@@ -18,10 +20,14 @@ use crate::storage::{AppendEdit, JobRecord, RefinementState};
 /// What a client is told when its claim is gone.
 const CLAIM_LOST: &str = "the claim was lost; claim the job again";
 
-/// Rebuilds a session's state from its durable edit log.
+/// Rebuilds a session's state: its latest snapshot, then the edits after it.
 pub async fn load_model(state: &AppState, job: &JobRecord) -> anyhow::Result<SessionModel> {
-    let mut model = SessionModel::new(job.initial_pose);
-    for (seq, edit) in state.store.load_session(&job.job_id).await?.edits {
+    let log = state.store.load_session(&job.job_id).await?;
+    let mut model = match log.snapshot {
+        Some((_, model)) => model,
+        None => SessionModel::new(job.initial_pose),
+    };
+    for (seq, edit) in log.edits {
         // The log holds only edits that were valid when written, so this cannot fail.
         model
             .apply(seq, &edit)
@@ -352,6 +358,16 @@ impl SessionEditor {
         Ok(match outcome {
             AppendEdit::Appended => {
                 self.model = next;
+                if frame.seq.is_multiple_of(SNAPSHOT_EVERY_EDITS)
+                    && let Err(e) = self
+                        .state
+                        .store
+                        .save_session_snapshot(&self.job_id, &self.model)
+                        .await
+                {
+                    // The edit is durable; without the snapshot a rebuild reads a longer tail.
+                    tracing::warn!(job_id = %self.job_id, error = format!("{e:#}"), "could not store a session snapshot");
+                }
                 None
             }
             AppendEdit::Duplicate => None,

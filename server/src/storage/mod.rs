@@ -37,7 +37,8 @@ use tokio::sync::{OwnedSemaphorePermit, Semaphore};
 use xrcal_shared::camera::CameraModel;
 use xrcal_shared::pose::PoseMatrix;
 use xrcal_shared::protocol::{
-    Anchor, Edit, JobResult, JobStatus, JobView, MeshCounts, Proposal, StatusChange, UploadResponse,
+    Anchor, Edit, JobResult, JobStatus, JobView, MeshCounts, Proposal, SessionModel, StatusChange,
+    UploadResponse,
 };
 
 pub use jobs::{Cursor, MAX_PAGE};
@@ -683,7 +684,9 @@ pub enum ClaimOutcome {
 /// A session's durable edit log.
 #[derive(Debug, Clone, PartialEq, Default)]
 pub struct SessionLog {
-    /// `(seq, edit)`, ordered by `seq` (1, 2, 3, …).
+    /// The latest stored snapshot: the model after edit `seq`.
+    pub snapshot: Option<(u64, SessionModel)>,
+    /// `(seq, edit)` after the snapshot (from 1 without one), ordered by `seq`.
     pub edits: Vec<(u64, Edit)>,
 }
 

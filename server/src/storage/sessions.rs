@@ -1,7 +1,7 @@
 //! The durable edit logs of calibration sessions.
 
 use anyhow::Context as _;
-use xrcal_shared::protocol::{Edit, JobEvent};
+use xrcal_shared::protocol::{Edit, JobEvent, SessionModel};
 
 use super::{AppendEdit, SessionLog, Store, column, to_i64, u64_column};
 
@@ -12,14 +12,35 @@ fn edit_text(edit: &Edit) -> anyhow::Result<String> {
 }
 
 impl Store {
-    /// Every stored edit of the job's session, by `seq` (empty before the first edit).
+    /// The job's session as stored: its latest snapshot (if one was stored) and every edit
+    /// after it, by `seq` (empty before the first edit).
     pub async fn load_session(&self, job_id: &str) -> anyhow::Result<SessionLog> {
-        let rows =
-            sqlx::query("SELECT seq, edit_json FROM session_edits WHERE job_id = $1 ORDER BY seq")
+        let stored: Option<(Option<i64>, Option<String>)> =
+            sqlx::query_as("SELECT snapshot_seq, snapshot_json FROM sessions WHERE job_id = $1")
                 .bind(job_id)
-                .fetch_all(&self.pool)
+                .fetch_optional(&self.pool)
                 .await
-                .with_context(|| format!("reading the session of job {job_id}"))?;
+                .with_context(|| format!("reading the snapshot of job {job_id}"))?;
+        let snapshot = match stored {
+            Some((Some(seq), Some(text))) => {
+                let model: SessionModel = serde_json::from_str(&text)
+                    .with_context(|| format!("parsing the snapshot of job {job_id}"))?;
+                Some((
+                    u64::try_from(seq).context("a negative snapshot seq")?,
+                    model,
+                ))
+            }
+            _ => None,
+        };
+        let after = snapshot.as_ref().map_or(0, |(seq, _)| *seq);
+        let rows = sqlx::query(
+            "SELECT seq, edit_json FROM session_edits WHERE job_id = $1 AND seq > $2 ORDER BY seq",
+        )
+        .bind(job_id)
+        .bind(to_i64(after, "snapshot seq")?)
+        .fetch_all(&self.pool)
+        .await
+        .with_context(|| format!("reading the session of job {job_id}"))?;
         let edits = rows
             .iter()
             .map(|row| {
@@ -30,7 +51,34 @@ impl Store {
                 Ok((seq, edit))
             })
             .collect::<anyhow::Result<Vec<_>>>()?;
-        Ok(SessionLog { edits })
+        Ok(SessionLog { snapshot, edits })
+    }
+
+    /// Stores `model` as the session's snapshot, unless a later one is stored already. The
+    /// edits stay in the log (resends are checked against them); the snapshot only shortens
+    /// what a rebuild reads.
+    pub async fn save_session_snapshot(
+        &self,
+        job_id: &str,
+        model: &SessionModel,
+    ) -> anyhow::Result<()> {
+        let text = serde_json::to_string(model).context("serialising a session snapshot")?;
+        let seq = to_i64(model.last_seq(), "snapshot seq")?;
+        let (_write_gate, mut tx) = self.begin_write().await?;
+        sqlx::query(
+            "UPDATE sessions SET snapshot_seq = $1, snapshot_json = $2 WHERE job_id = $3 \
+             AND last_seq >= $1 AND (snapshot_seq IS NULL OR snapshot_seq < $1)",
+        )
+        .bind(seq)
+        .bind(&text)
+        .bind(job_id)
+        .execute(&mut *tx)
+        .await
+        .with_context(|| format!("storing the snapshot of job {job_id}"))?;
+        tx.commit()
+            .await
+            .with_context(|| format!("committing the snapshot of job {job_id}"))?;
+        Ok(())
     }
 
     /// Stores edit `seq` of the job's session, atomically and durably (committed before this

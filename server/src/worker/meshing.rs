@@ -3,15 +3,14 @@
 
 use xrcal_shared::mesh::{MeshingParams, build_mesh, write_glb};
 use xrcal_shared::protocol::{JobStatus, MeshCounts};
-use xrcal_shared::scan::ScanLimits;
 use xrcal_shared::scan::encode::encode_png;
 
 use super::WorkError;
 use crate::blobs::keys;
 use crate::clock::now_ms;
-use crate::ingest::decode_mcap;
 use crate::service::AppState;
-use crate::service::scans::stored_scan_bytes;
+use crate::service::decoding::BudgetedScan;
+use crate::service::scans::decode_stored_scan;
 
 /// Meshes the scan `scan_id`.
 pub async fn run(state: &AppState, scan_id: &str) -> Result<(), WorkError> {
@@ -29,13 +28,17 @@ pub async fn run(state: &AppState, scan_id: &str) -> Result<(), WorkError> {
         .await
         .map_err(transient)?;
     state.announce_scan_jobs(&scan_id).await;
-    let bytes = stored_scan_bytes(state, &scan_id).await?;
+    let decoded = decode_stored_scan(state, &scan_id).await?;
     let delay = state.config.queue.fault_mesh_delay;
     if !delay.is_zero() {
         tokio::time::sleep(delay).await;
     }
     let computed = tokio::task::spawn_blocking(move || -> anyhow::Result<_> {
-        let decoded = decode_mcap(&bytes, &ScanLimits::default())?;
+        // The reservation lives as long as the scan.
+        let BudgetedScan {
+            scan: decoded,
+            reservation: _held,
+        } = decoded;
         let mesh = build_mesh(&decoded.lidar, &MeshingParams::default())?;
         let glb = write_glb(&mesh);
         let images = decoded

@@ -30,6 +30,9 @@ impl From<StoredScanError> for WorkError {
         match e {
             StoredScanError::Missing(message) => WorkError::Permanent(anyhow::anyhow!(message)),
             StoredScanError::Unavailable(e) => WorkError::Transient(e),
+            invalid @ StoredScanError::Invalid(_) => {
+                WorkError::Permanent(anyhow::Error::new(invalid))
+            }
         }
     }
 }

@@ -4,13 +4,12 @@
 use xrcal_shared::pose::PoseMatrix;
 use xrcal_shared::protocol::{PoseCovariance, Proposal};
 use xrcal_shared::refine::{RefineInput, RefineOptions, refine};
-use xrcal_shared::scan::ScanLimits;
 
 use super::WorkError;
 use crate::clock::now_ms;
-use crate::ingest::decode_mcap;
 use crate::service::AppState;
-use crate::service::scans::stored_scan_bytes;
+use crate::service::decoding::BudgetedScan;
+use crate::service::scans::decode_stored_scan;
 use crate::storage::RefinementState;
 
 /// Refines the request `refine_id`.
@@ -34,11 +33,15 @@ pub async fn run(state: &AppState, refine_id: &str) -> Result<(), WorkError> {
         .await
         .map_err(transient)?
         .ok_or_else(|| permanent(anyhow::anyhow!("job {} is gone", request_row.job_id)))?;
-    let bytes = stored_scan_bytes(state, &job.scan_id).await?;
+    let decoded = decode_stored_scan(state, &job.scan_id).await?;
     let camera_name = job.camera.clone();
     let id = refine_id.clone();
     let proposal = tokio::task::spawn_blocking(move || -> anyhow::Result<Proposal> {
-        let decoded = decode_mcap(&bytes, &ScanLimits::default())?;
+        // The reservation lives as long as the scan.
+        let BudgetedScan {
+            scan: decoded,
+            reservation: _held,
+        } = decoded;
         let camera = decoded
             .cameras
             .iter()

@@ -3,6 +3,7 @@
 
 use std::path::{Path, PathBuf};
 
+pub mod bombs;
 pub mod child;
 pub mod db;
 pub mod server;

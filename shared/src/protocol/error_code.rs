@@ -26,6 +26,8 @@ pub enum ErrorCode {
     Internal,
     /// A dependency (the database) is unreachable (503).
     Unavailable,
+    /// The server's disk (blobs or database) is full: nothing was stored (507).
+    StorageFull,
 
     // Requests the server cannot read.
     /// The body is not the expected JSON.
@@ -106,7 +108,7 @@ pub enum ErrorCode {
 
 impl ErrorCode {
     /// Every code the service sends ([`ErrorCode::Other`] is only read).
-    pub const ALL: [ErrorCode; 41] = [
+    pub const ALL: [ErrorCode; 42] = [
         ErrorCode::Unauthorized,
         ErrorCode::Forbidden,
         ErrorCode::NotFound,
@@ -115,6 +117,7 @@ impl ErrorCode {
         ErrorCode::RateLimited,
         ErrorCode::Internal,
         ErrorCode::Unavailable,
+        ErrorCode::StorageFull,
         ErrorCode::BadJson,
         ErrorCode::BadPath,
         ErrorCode::BadQuery,
@@ -161,6 +164,7 @@ impl ErrorCode {
             ErrorCode::RateLimited => "rate_limited",
             ErrorCode::Internal => "internal",
             ErrorCode::Unavailable => "unavailable",
+            ErrorCode::StorageFull => "storage_full",
             ErrorCode::BadJson => "bad_json",
             ErrorCode::BadPath => "bad_path",
             ErrorCode::BadQuery => "bad_query",
@@ -210,6 +214,7 @@ impl ErrorCode {
             ErrorCode::RateLimited | ErrorCode::TooManySessions => 429,
             ErrorCode::Internal | ErrorCode::Other => 500,
             ErrorCode::Unavailable => 503,
+            ErrorCode::StorageFull => 507,
             ErrorCode::UnsupportedMediaType => 415,
             ErrorCode::WebsocketRequired => 426,
             ErrorCode::ScanTooLarge => 413,

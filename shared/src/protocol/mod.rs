@@ -15,7 +15,7 @@ pub use provenance::{
 };
 pub use session_model::{
     EditError, MAX_ANCHOR_ID_CHARS, MAX_ANCHOR_PIXEL, MAX_ANCHOR_RANGE_M, MAX_ANCHORS,
-    MAX_POSE_TRANSLATION_M, SessionModel, check_pose,
+    MAX_POSE_TRANSLATION_M, MAX_UNDO_STEPS, SNAPSHOT_EVERY_EDITS, SessionModel, check_pose,
 };
 
 use crate::pose::PoseMatrix;

@@ -61,7 +61,8 @@ impl ResultMethod {
 
 /// Where a session's current pose came from. The session model carries it through undo and
 /// redo, so it always describes the pose on screen.
-#[derive(Debug, Clone, PartialEq, Eq)]
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case", tag = "kind")]
 pub enum PoseSource {
     /// The vehicle's guess, untouched.
     Initial,

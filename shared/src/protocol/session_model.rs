@@ -1,6 +1,8 @@
 //! The session's edit/undo/redo state machine, which the server (replaying its durable edit
 //! log) and the client (mirroring it) run alike.
 
+use serde::{Deserialize, Serialize};
+
 use super::{Anchor, Edit, PoseSource, SessionSnapshot};
 use crate::pose::PoseMatrix;
 
@@ -44,6 +46,14 @@ pub enum EditError {
 
 /// Most anchors in one session.
 pub const MAX_ANCHORS: usize = 64;
+
+/// Most steps undo goes back; older ones are forgotten, so a session's state stays bounded
+/// however long it runs.
+pub const MAX_UNDO_STEPS: usize = 200;
+
+/// How often (in edits) the server stores the whole model, so that rebuilding a session reads
+/// one snapshot and at most this many edits after it.
+pub const SNAPSHOT_EVERY_EDITS: u64 = 256;
 
 /// Longest anchor id, in characters (the client's ids are a few).
 pub const MAX_ANCHOR_ID_CHARS: usize = 64;
@@ -105,7 +115,7 @@ fn check_anchor(a: &Anchor) -> Result<(), EditError> {
 }
 
 /// The content that undo and redo move between.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 struct Content {
     camera_from_lidar: PoseMatrix,
     anchors: Vec<Anchor>,
@@ -118,8 +128,10 @@ struct Content {
 }
 
 /// A session's state machine: applies edits (with undo and redo) exactly the same way on the
-/// server, which replays its durable edit log, and in the client.
-#[derive(Debug, Clone, PartialEq)]
+/// server, which replays its durable edit log, and in the client. Its serde form is the whole
+/// state, undo history included: the server stores it as a snapshot every
+/// [`SNAPSHOT_EVERY_EDITS`] edits so that a reconnect replays a bounded tail of the log.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct SessionModel {
     current: Content,
     undo_stack: Vec<Content>,
@@ -260,6 +272,9 @@ impl SessionModel {
         }
         self.undo_stack
             .push(std::mem::replace(&mut self.current, next));
+        if self.undo_stack.len() > MAX_UNDO_STEPS {
+            self.undo_stack.remove(0);
+        }
         self.redo_stack.clear();
         Ok(())
     }
@@ -300,9 +315,15 @@ mod tests {
     use crate::pose::RigidTransform;
     use glam::DVec3;
 
+    /// A pose as it arrives in an edit: from its matrix (the transform is derived from it, so
+    /// it is the same after another trip through the wire form).
     fn pose(x: f64) -> PoseMatrix {
-        RigidTransform::from_rotation_vector(DVec3::new(0.0, 0.1, 0.0), DVec3::new(x, 0.0, 0.0))
-            .into()
+        let pose: PoseMatrix = RigidTransform::from_rotation_vector(
+            DVec3::new(0.0, 0.1, 0.0),
+            DVec3::new(x, 0.0, 0.0),
+        )
+        .into();
+        serde_json::from_value(serde_json::to_value(pose).unwrap()).unwrap()
     }
 
     fn anchor(id: &str, u: f64) -> Anchor {
@@ -311,6 +332,45 @@ mod tests {
             point_in_lidar: [1.0, 2.0, 3.0],
             pixel: [u, 20.0],
         }
+    }
+
+    #[test]
+    fn undo_is_bounded_and_the_whole_model_round_trips_as_a_snapshot() {
+        let mut model = SessionModel::new(pose(0.0));
+        let steps = MAX_UNDO_STEPS as u64 + 50;
+        for seq in 1..=steps {
+            let edit = if seq % 7 == 0 {
+                Edit::AddAnchor(anchor(&format!("a{seq}"), seq as f64))
+            } else {
+                Edit::SetPose {
+                    camera_from_lidar: pose(seq as f64 * 1e-3 + 1.0 / 3.0),
+                }
+            };
+            model.apply(seq, &edit).unwrap();
+        }
+        model.apply(steps + 1, &Edit::Undo {}).unwrap();
+        let text = serde_json::to_string(&model).unwrap();
+        let stored: SessionModel = serde_json::from_str(&text).unwrap();
+        assert_eq!(
+            stored, model,
+            "the snapshot form loses nothing, undo and redo included"
+        );
+        let mut undone = 1;
+        let mut seq = steps + 1;
+        while model.snapshot().can_undo {
+            seq += 1;
+            model.apply(seq, &Edit::Undo {}).unwrap();
+            undone += 1;
+        }
+        assert_eq!(
+            undone, MAX_UNDO_STEPS,
+            "undo goes back at most {MAX_UNDO_STEPS} steps"
+        );
+        assert_ne!(
+            model.camera_from_lidar(),
+            pose(0.0),
+            "the oldest steps are forgotten"
+        );
     }
 
     #[test]

@@ -81,8 +81,9 @@ impl ScanAssembler {
         &self.limits
     }
 
-    /// Whether a message on this schema would be used at all; lets a reader skip payloads.
-    pub fn wants(&self, schema_name: &str) -> bool {
+    /// Whether a message on this schema would be used at all; lets a reader skip payloads, and
+    /// chunks that hold nothing else.
+    pub fn uses_schema(schema_name: &str) -> bool {
         MessageKind::from_schema_name(schema_name).is_some()
     }
 
@@ -262,8 +263,15 @@ impl ScanAssembler {
     }
 
     /// Pairs images with intrinsics, composes each camera's `camera_from_lidar` guess, and
-    /// returns the scan.
+    /// returns the scan: [`ScanAssembler::prepare`], then [`PreparedScan::decode_images`].
     pub fn finish(self) -> Result<Scan, ScanError> {
+        self.prepare()?.decode_images()
+    }
+
+    /// Every check that needs no image decoded (a point cloud, cameras with intrinsics, frame
+    /// ids, each camera's transform chain, the claimed pixels against the cap), so a caller can
+    /// see how much memory the images will take before any is decoded.
+    pub fn prepare(self) -> Result<PreparedScan, ScanError> {
         let found = self.found_summary();
         let Some((lidar_topic, lidar)) = self.lidar else {
             return Err(ScanError::NoPointCloud { found });
@@ -310,13 +318,6 @@ impl ScanAssembler {
             );
         }
         // Cheap checks (intrinsics, TF) for every camera before any image is decoded.
-        let model_for = |name: &str, info: &CameraInfoMsg, width: u32, height: u32| {
-            CameraModel::from_camera_info(width, height, &info.distortion_model, &info.d, &info.k)
-                .map_err(|source| ScanError::CameraModel {
-                    camera: name.to_owned(),
-                    source,
-                })
-        };
         let mut paired = Vec::new();
         for (name, (info_topic, info)) in self.infos {
             let Some(pending) = images.remove(&name) else {
@@ -325,20 +326,20 @@ impl ScanAssembler {
             // Some drivers leave the size out of CameraInfo; then it comes from the image below.
             let has_size = info.width != 0 && info.height != 0;
             let model = if has_size {
-                Some(model_for(&name, &info, info.width, info.height)?)
+                Some(camera_model_for(&name, &info, info.width, info.height)?)
             } else {
                 None
             };
             check_frame_id("camera", &name)?;
             let camera_from_lidar_guess = tf::lookup(&self.transforms, &name, &lidar.frame_id)?;
-            paired.push((
+            paired.push(PairedCamera {
                 name,
                 info_topic,
                 info,
                 pending,
                 model,
                 camera_from_lidar_guess,
-            ));
+            });
         }
         // What the intrinsics claim is checked before any image is decoded; an image whose
         // CameraInfo gives no size counts once decoded (so at most one image over the cap).
@@ -346,23 +347,110 @@ impl ScanAssembler {
         let too_many = |pixels: u64| ScanError::TooManyImagePixels { pixels, limit };
         let claimed: u64 = paired
             .iter()
-            .filter_map(|(_, _, _, _, model, _)| model.as_ref())
+            .filter_map(|camera| camera.model.as_ref())
             .map(|m| u64::from(m.width) * u64::from(m.height))
             .sum();
         if claimed > limit {
             return Err(too_many(claimed));
         }
+        Ok(PreparedScan {
+            limits: self.limits,
+            found,
+            lidar_topic,
+            lidar,
+            paired,
+            transforms: self.transforms,
+            warnings,
+        })
+    }
+}
+
+/// A camera whose image and intrinsics were paired, its image not yet decoded.
+#[derive(Debug)]
+struct PairedCamera {
+    name: String,
+    info_topic: String,
+    info: CameraInfoMsg,
+    pending: PendingImage,
+    /// `None` where `CameraInfo` gives no size: then it comes from the decoded image.
+    model: Option<CameraModel>,
+    camera_from_lidar_guess: RigidTransform,
+}
+
+/// A scan that passed every check short of decoding its images ([`ScanAssembler::prepare`]).
+#[derive(Debug)]
+pub struct PreparedScan {
+    limits: ScanLimits,
+    found: String,
+    lidar_topic: String,
+    lidar: PointCloud,
+    paired: Vec<PairedCamera>,
+    transforms: Vec<FrameTransform>,
+    warnings: Vec<String>,
+}
+
+impl PreparedScan {
+    /// An upper bound on the heap the decoded images take, and on what decoding them needs at
+    /// most on top (one image's decoder output, up to 4 bytes a pixel, before it is converted):
+    /// from the intrinsics' sizes, or the per-image cap where `CameraInfo` gives none, never
+    /// above the scan's pixel cap.
+    pub fn image_bytes_bound(&self) -> u64 {
+        let pixels = |camera: &PairedCamera| {
+            camera
+                .model
+                .as_ref()
+                .map_or(self.limits.max_image_pixels, |m| {
+                    u64::from(m.width) * u64::from(m.height)
+                })
+        };
+        let total: u64 = self.paired.iter().map(pixels).sum();
+        let largest = self.paired.iter().map(pixels).max().unwrap_or(0);
+        let total = total.min(self.limits.max_total_image_pixels);
+        3 * total + 4 * largest.min(total)
+    }
+
+    /// Heap bytes held now: the point cloud and the undecoded image messages.
+    pub fn heap_bytes(&self) -> u64 {
+        self.lidar.heap_bytes()
+            + self
+                .paired
+                .iter()
+                .map(|c| c.pending.payload.len() as u64)
+                .sum::<u64>()
+    }
+
+    /// Decodes every camera's image and returns the scan.
+    pub fn decode_images(self) -> Result<Scan, ScanError> {
+        let Self {
+            limits,
+            found,
+            lidar_topic,
+            lidar,
+            paired,
+            transforms,
+            warnings,
+        } = self;
+        let limit = limits.max_total_image_pixels;
+        let too_many = |pixels: u64| ScanError::TooManyImagePixels { pixels, limit };
         let mut decoded_pixels: u64 = 0;
         let mut cameras = Vec::new();
-        for (name, info_topic, info, pending, model, camera_from_lidar_guess) in paired {
-            let (image_encoding, image) = pending.decode(&self.limits)?;
+        for camera in paired {
+            let PairedCamera {
+                name,
+                info_topic,
+                info,
+                pending,
+                model,
+                camera_from_lidar_guess,
+            } = camera;
+            let (image_encoding, image) = pending.decode(&limits)?;
             decoded_pixels += u64::from(image.width) * u64::from(image.height);
             if decoded_pixels > limit {
                 return Err(too_many(decoded_pixels));
             }
             let model = match model {
                 Some(model) => model,
-                None => model_for(&name, &info, image.width, image.height)?,
+                None => camera_model_for(&name, &info, image.width, image.height)?,
             };
             if (model.width, model.height) != (image.width, image.height) {
                 return Err(ScanError::ImageSizeMismatch {
@@ -390,10 +478,24 @@ impl ScanAssembler {
             lidar_topic,
             lidar,
             cameras,
-            transforms: self.transforms,
+            transforms,
             warnings,
         })
     }
+}
+
+fn camera_model_for(
+    name: &str,
+    info: &CameraInfoMsg,
+    width: u32,
+    height: u32,
+) -> Result<CameraModel, ScanError> {
+    CameraModel::from_camera_info(width, height, &info.distortion_model, &info.d, &info.k).map_err(
+        |source| ScanError::CameraModel {
+            camera: name.to_owned(),
+            source,
+        },
+    )
 }
 
 fn compressed_encoding_name(data: &[u8]) -> String {

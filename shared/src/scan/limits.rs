@@ -10,6 +10,10 @@ pub struct ScanLimits {
     pub max_record_bytes: u64,
     /// Largest decompressed MCAP chunk, in bytes.
     pub max_chunk_decompressed_bytes: u64,
+    /// Most bytes decompressed from all the chunks a scan needs (chunks holding only topics the
+    /// scan does not use are skipped undecompressed and not counted), checked on what the
+    /// chunks claim before any is decompressed.
+    pub max_total_decompressed_bytes: u64,
     /// Most points in one point cloud (`width × height`).
     pub max_points: u64,
     /// Most pixels in one image (`width × height`).
@@ -31,6 +35,8 @@ impl Default for ScanLimits {
             max_file_bytes: 256 << 20,
             max_record_bytes: 128 << 20,
             max_chunk_decompressed_bytes: 256 << 20,
+            // Twice the largest file: sensor data compresses about 2:1.
+            max_total_decompressed_bytes: 512 << 20,
             // Four VLS-128 sweeps' worth; a single static scan is ~250k.
             max_points: 4_000_000,
             // 12k × 4k, above any automotive camera today.

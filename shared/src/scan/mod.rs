@@ -14,7 +14,7 @@ pub mod messages;
 mod pointcloud;
 pub mod tf;
 
-pub use assemble::{MAX_FRAME_ID_CHARS, ScanAssembler, check_frame_id};
+pub use assemble::{MAX_FRAME_ID_CHARS, PreparedScan, ScanAssembler, check_frame_id};
 pub use error::ScanError;
 pub use limits::ScanLimits;
 
@@ -43,6 +43,14 @@ impl PointCloud {
     /// True when the cloud holds no point.
     pub fn is_empty(&self) -> bool {
         self.positions_m.is_empty()
+    }
+
+    /// Heap bytes of its arrays (what a memory budget counts).
+    pub fn heap_bytes(&self) -> u64 {
+        let bytes = self.positions_m.capacity() * size_of::<[f32; 3]>()
+            + self.intensities.as_ref().map_or(0, |v| v.capacity() * 4)
+            + self.rings.as_ref().map_or(0, |v| v.capacity() * 2);
+        bytes as u64
     }
 }
 
@@ -119,4 +127,16 @@ pub struct Scan {
     pub transforms: Vec<FrameTransform>,
     /// Things that are odd but not fatal (a second point cloud ignored, an image without info).
     pub warnings: Vec<String>,
+}
+
+impl Scan {
+    /// Heap bytes of the sweep and the decoded images (what a memory budget counts).
+    pub fn heap_bytes(&self) -> u64 {
+        self.lidar.heap_bytes()
+            + self
+                .cameras
+                .iter()
+                .map(|c| c.image.pixels.capacity() as u64)
+                .sum::<u64>()
+    }
 }
