@@ -3,9 +3,11 @@
 #![allow(unsafe_code)] // the counting allocator below
 #![allow(clippy::unwrap_used, clippy::cast_lossless)] // test code: a panic is the failure report
 
+mod common;
+
 use std::alloc::{GlobalAlloc, Layout, System};
+use std::cell::Cell;
 use std::io::Cursor;
-use std::sync::atomic::{AtomicUsize, Ordering};
 
 use xrcal_server::ingest::{IngestError, decode_mcap};
 use xrcal_server::mcap_write::{ChunkCompression, write_messages};
@@ -15,35 +17,44 @@ use xrcal_shared::scan::messages::{MessageKind, PointCloud2Msg};
 use xrcal_shared::scan::{ScanError, ScanLimits};
 use xrcal_shared::synth::{LidarPreset, SynthOptions, synthesize};
 
-/// Counts live heap bytes and their peak, so a test can bound what a call allocates.
+/// Counts live heap bytes and their peak per thread, so a test can bound what a call allocates
+/// while other tests run beside it (the decoder starts no threads of its own).
 struct CountingAllocator;
 
-static LIVE_BYTES: AtomicUsize = AtomicUsize::new(0);
-static PEAK_BYTES: AtomicUsize = AtomicUsize::new(0);
+thread_local! {
+    static LIVE_BYTES: Cell<isize> = const { Cell::new(0) };
+    static PEAK_BYTES: Cell<isize> = const { Cell::new(0) };
+}
 
-// SAFETY: forwards to the system allocator and only adds bookkeeping.
+fn account(delta: isize) {
+    // `try_with`: a thread's last frees may come after its locals are gone.
+    let _ = LIVE_BYTES.try_with(|live| {
+        let now = live.get() + delta;
+        live.set(now);
+        let _ = PEAK_BYTES.try_with(|peak| peak.set(peak.get().max(now)));
+    });
+}
+
+fn signed(bytes: usize) -> isize {
+    isize::try_from(bytes).unwrap_or(isize::MAX)
+}
+
+// SAFETY: forwards to the system allocator and only adds bookkeeping, which never allocates.
 unsafe impl GlobalAlloc for CountingAllocator {
     unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        let live = LIVE_BYTES.fetch_add(layout.size(), Ordering::Relaxed) + layout.size();
-        PEAK_BYTES.fetch_max(live, Ordering::Relaxed);
+        account(signed(layout.size()));
         // SAFETY: same contract as the caller's.
         unsafe { System.alloc(layout) }
     }
 
     unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        LIVE_BYTES.fetch_sub(layout.size(), Ordering::Relaxed);
+        account(-signed(layout.size()));
         // SAFETY: same contract as the caller's.
         unsafe { System.dealloc(ptr, layout) }
     }
 
     unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        if new_size > layout.size() {
-            let live = LIVE_BYTES.fetch_add(new_size - layout.size(), Ordering::Relaxed) + new_size
-                - layout.size();
-            PEAK_BYTES.fetch_max(live, Ordering::Relaxed);
-        } else {
-            LIVE_BYTES.fetch_sub(layout.size() - new_size, Ordering::Relaxed);
-        }
+        account(signed(new_size) - signed(layout.size()));
         // SAFETY: same contract as the caller's.
         unsafe { System.realloc(ptr, layout, new_size) }
     }
@@ -52,13 +63,18 @@ unsafe impl GlobalAlloc for CountingAllocator {
 #[global_allocator]
 static ALLOCATOR: CountingAllocator = CountingAllocator;
 
-/// Decodes `bytes`, returning the error and the peak extra heap the decode used.
+/// Decodes `bytes` with `limits`, returning the error and the peak extra heap the decode used.
+fn decode_measured_with(bytes: &[u8], limits: &ScanLimits) -> (Result<(), IngestError>, usize) {
+    let before = LIVE_BYTES.with(Cell::get);
+    PEAK_BYTES.with(|peak| peak.set(before));
+    let result = decode_mcap(bytes, limits).map(drop);
+    let peak = PEAK_BYTES.with(Cell::get) - before;
+    (result, usize::try_from(peak).unwrap_or(0))
+}
+
+/// Decodes `bytes` with the default limits, returning the error and the peak extra heap used.
 fn decode_measured(bytes: &[u8]) -> (Result<(), IngestError>, usize) {
-    let before = LIVE_BYTES.load(Ordering::Relaxed);
-    PEAK_BYTES.store(before, Ordering::Relaxed);
-    let result = decode_mcap(bytes, &ScanLimits::default()).map(drop);
-    let peak = PEAK_BYTES.load(Ordering::Relaxed).saturating_sub(before);
-    (result, peak)
+    decode_measured_with(bytes, &ScanLimits::default())
 }
 
 fn small_synthetic_messages() -> Vec<EncodedMessage> {
@@ -120,6 +136,23 @@ fn patch_first_inner_record_length(file: &mut [u8], length: u64) {
     }
 }
 
+/// Sets the topic length of the last channel record outside chunks (the summary repeats them).
+fn patch_last_top_level_channel_topic_length(file: &mut [u8], length: u32) {
+    let mut offset = 8; // magic
+    let mut last_channel = None;
+    while offset + 9 <= file.len() - 8 {
+        let opcode = file[offset];
+        let len = u64::from_le_bytes(file[offset + 1..offset + 9].try_into().unwrap()) as usize;
+        if opcode == 0x04 {
+            last_channel = Some(offset + 9);
+        }
+        offset += 9 + len;
+    }
+    // The channel's id and schema id, then the topic's length.
+    let topic = last_channel.expect("the summary holds the channels") + 4;
+    file[topic..topic + 4].copy_from_slice(&length.to_le_bytes());
+}
+
 /// (name, file, expected error, whether the memory bound applies).
 type Case = (&'static str, Vec<u8>, fn(&IngestError) -> bool, bool);
 
@@ -159,6 +192,16 @@ fn bad_scans_fail_with_typed_errors_and_bounded_memory() {
         "garbage between magics",
         random_after_magic,
         |e| matches!(e, IngestError::Container { .. }),
+        true,
+    ));
+
+    // A channel record whose topic claims 4 GiB: the `mcap` crate would reserve all of it.
+    let mut huge_topic = good.clone();
+    patch_last_top_level_channel_topic_length(&mut huge_topic, u32::MAX);
+    cases.push((
+        "a string longer than its record",
+        huge_topic,
+        |e| matches!(e, IngestError::Container { message } if message.contains("4294967295")),
         true,
     ));
 
@@ -364,4 +407,94 @@ fn the_images_of_a_scan_are_capped_together() {
         ),
         "{result:?}"
     );
+}
+
+/// H1: chunks that hold only topics the scan does not use are skipped undecompressed (two
+/// chunks of 120 MiB of zeros in a small file cost nothing), and the chunks a scan reads are
+/// capped together on what they claim, before any is decompressed.
+#[test]
+fn chunks_the_scan_does_not_use_are_never_decompressed() {
+    let bomb = common::bombs::junk_topic_bomb(7, 2, 120 << 20);
+    assert!(
+        bomb.len() < 4 << 20,
+        "the bomb is a small file: {} bytes",
+        bomb.len()
+    );
+    let (result, peak) = decode_measured(&bomb);
+    assert!(result.is_ok(), "the scan inside is valid: {result:?}");
+    assert!(
+        peak < 2 * bomb.len() + (8 << 20),
+        "decoding a {} byte file peaked at {peak} bytes: the junk was decompressed",
+        bomb.len()
+    );
+
+    // Three 200 MiB chunks on a schema the scan reads (a second point cloud): 600 MiB to
+    // decompress, over the 512 MiB a scan may.
+    let used = common::bombs::used_schema_bomb(7, 3, 200 << 20);
+    let (result, peak) = decode_measured(&used);
+    let limit = ScanLimits::default().max_total_decompressed_bytes;
+    assert!(
+        matches!(
+            &result,
+            Err(IngestError::DecompressedTooLarge { claimed_bytes, limit_bytes })
+                if *claimed_bytes > 600 << 20 && *limit_bytes == limit
+        ),
+        "{result:?}"
+    );
+    assert_eq!(result.unwrap_err().code(), ErrorCode::ChunkTooLarge);
+    assert!(
+        peak < 2 * used.len() + (1 << 20),
+        "refused on the claims, yet {peak} bytes were allocated"
+    );
+}
+
+/// The fuzz campaign: `XRCAL_FUZZ_SECONDS` long (60 in the test command; `cargo xtask fuzz
+/// --minutes N` runs it longer from a fresh seed), no panic and no decode over its memory bound.
+#[test]
+fn fuzz_campaign_finds_no_panic_and_no_allocation_over_the_bound() {
+    let seconds = std::env::var("XRCAL_FUZZ_SECONDS")
+        .ok()
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(60);
+    // A fixed start in the test command, so it is the same campaign every time.
+    let base_seed = std::env::var("XRCAL_FUZZ_SEED")
+        .ok()
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(0);
+    let report = common::fuzz::run_campaign(
+        std::time::Duration::from_secs(seconds),
+        base_seed,
+        decode_measured_with,
+    );
+    assert!(report.executions > 0);
+    assert!(
+        report.findings.is_empty(),
+        "{} findings, recipes in {}: {:#?}",
+        report.findings.len(),
+        common::fuzz::findings_dir().display(),
+        report.findings
+    );
+}
+
+/// Every finding the campaign kept stays fixed.
+#[test]
+fn fuzz_findings_stay_fixed() {
+    let entries = std::fs::read_dir(common::fuzz::findings_dir()).expect("the findings folder");
+    for entry in entries.flatten() {
+        let path = entry.path();
+        let (seed_name, mutation_seed) = common::fuzz::read_recipe(&path)
+            .unwrap_or_else(|| panic!("{} is not a recipe", path.display()));
+        let Some(seed) = common::fuzz::seed_bytes(&seed_name) else {
+            eprintln!("SKIP: {}: its seed {seed_name} is not here", path.display());
+            continue;
+        };
+        let (mutations, outcome, finding) =
+            common::fuzz::run_one(&seed_name, &seed, mutation_seed, decode_measured_with);
+        assert!(
+            finding.is_none(),
+            "{} ({mutations:?}) still fails: {finding:?}",
+            path.display()
+        );
+        eprintln!("{}: {outcome} ({mutations:?})", path.display());
+    }
 }

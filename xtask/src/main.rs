@@ -7,6 +7,8 @@
 //! - `cargo xtask run`: builds everything and runs `xrcal serve --demo`.
 //! - `cargo xtask setup`: only the installation step of `test`.
 //! - `cargo xtask check-layers`: only the layer check of `test` (see `layers.rs`).
+//! - `cargo xtask fuzz [--minutes N] [--seed S]`: the scan fuzz campaign of
+//!   `server/tests/bad_input.rs` for N minutes (default 30) from seed S (default: the clock).
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -33,8 +35,9 @@ fn main() -> anyhow::Result<()> {
         Some("test") => test(&root, &args[1..]),
         Some("run") => run_demo(&root, &args[1..]),
         Some("check-layers") => layers::check(&root),
+        Some("fuzz") => fuzz(&args[1..]),
         _ => {
-            eprintln!("usage: cargo xtask <setup|build-web|test|run|check-layers>");
+            eprintln!("usage: cargo xtask <setup|build-web|test|run|check-layers|fuzz>");
             std::process::exit(2);
         }
     }
@@ -317,6 +320,46 @@ fn test(root: &Path, extra: &[String]) -> anyhow::Result<()> {
         started.elapsed().as_secs_f64()
     );
     Ok(())
+}
+
+/// The fuzz campaign test alone, for longer and from a new seed each run unless one is given;
+/// built like `test` builds it, so the two share their build.
+fn fuzz(args: &[String]) -> anyhow::Result<()> {
+    let mut minutes: f64 = 30.0;
+    let mut seed: Option<u64> = None;
+    let mut rest = args.iter();
+    while let Some(flag) = rest.next() {
+        let value = rest
+            .next()
+            .with_context(|| format!("{flag} needs a value"))?;
+        match flag.as_str() {
+            "--minutes" => minutes = value.parse().context("--minutes takes a number")?,
+            "--seed" => seed = Some(value.parse().context("--seed takes an integer")?),
+            other => bail!("unknown option {other} (fuzz takes --minutes N and --seed S)"),
+        }
+    }
+    let seed = match seed {
+        Some(seed) => seed,
+        None => std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)?
+            .as_secs()
+            .wrapping_mul(1_000_003),
+    };
+    let lints = ClippyAsCompiler::find()?;
+    step(&format!("fuzz: {minutes} minutes from seed {seed}"));
+    run(lints
+        .apply(cargo().args([
+            "test",
+            "-p",
+            "xrcal-server",
+            "--test",
+            "bad_input",
+            "fuzz_campaign",
+            "--",
+            "--nocapture",
+        ]))
+        .env("XRCAL_FUZZ_SECONDS", format!("{:.0}", minutes * 60.0))
+        .env("XRCAL_FUZZ_SEED", seed.to_string()))
 }
 
 fn run_demo(root: &Path, extra: &[String]) -> anyhow::Result<()> {

@@ -6,6 +6,8 @@ use std::path::{Path, PathBuf};
 pub mod bombs;
 pub mod child;
 pub mod db;
+pub mod fuzz;
+pub mod mutate;
 pub mod server;
 
 /// The real scans in `../shared/data`, or `None` (with a message) when they are not there.
