@@ -1,9 +1,11 @@
-//! A delivered extrinsic in the forms vehicle stacks read: JSON, ROS `tf_static` YAML, a URDF
-//! joint, OpenCV YAML and KITTI calib text, each naming the scan's own frames.
+//! A delivered extrinsic in the forms vehicle stacks and tools read: JSON, ROS `tf_static` YAML,
+//! a URDF robot, OpenCV YAML, KITTI calib text, an Autoware sensor-kit calibration and koide3's
+//! direct_visual_lidar_calibration `calib.json`, each naming the scan's own frames. A format that
+//! cannot hold the camera's lens refuses ([`ExportError`]) rather than drop it unsaid.
 
 use std::fmt::Write as _;
 
-use xrcal_shared::camera::CameraModel;
+use xrcal_shared::camera::{CameraModel, Distortion};
 use xrcal_shared::pose::RigidTransform;
 use xrcal_shared::protocol::JobResult;
 
@@ -17,22 +19,28 @@ pub enum ExportFormat {
     Json,
     /// A `geometry_msgs/TransformStamped` for `/tf_static` (parent: lidar, child: camera).
     TfStatic,
-    /// A fixed URDF joint from the lidar link to the camera link.
+    /// A URDF robot: the lidar link, the camera link and the fixed joint between them.
     Urdf,
     /// OpenCV `FileStorage` YAML with the extrinsic and the intrinsics.
     OpencvYaml,
-    /// KITTI `calib.txt` lines (`P2`, `R0_rect`, `Tr_velo_to_cam`).
+    /// KITTI object `calib.txt`: `P0`–`P3`, `R0_rect`, `Tr_velo_to_cam`, `Tr_imu_to_velo`.
     Kitti,
+    /// Autoware's `sensor_kit_calibration.yaml` layout: the camera's body link in the lidar frame.
+    Autoware,
+    /// koide3 direct_visual_lidar_calibration's `calib.json`.
+    DvlcCalib,
 }
 
 impl ExportFormat {
     /// Every format.
-    pub const ALL: [ExportFormat; 5] = [
+    pub const ALL: [ExportFormat; 7] = [
         ExportFormat::Json,
         ExportFormat::TfStatic,
         ExportFormat::Urdf,
         ExportFormat::OpencvYaml,
         ExportFormat::Kitti,
+        ExportFormat::Autoware,
+        ExportFormat::DvlcCalib,
     ];
 
     /// The name in `?format=` and `--format`.
@@ -43,14 +51,18 @@ impl ExportFormat {
             ExportFormat::Urdf => "urdf",
             ExportFormat::OpencvYaml => "opencv-yaml",
             ExportFormat::Kitti => "kitti",
+            ExportFormat::Autoware => "autoware",
+            ExportFormat::DvlcCalib => "dvlc-calib",
         }
     }
 
     /// Its media type.
     pub fn media_type(self) -> &'static str {
         match self {
-            ExportFormat::Json => "application/json",
-            ExportFormat::TfStatic | ExportFormat::OpencvYaml => "application/yaml",
+            ExportFormat::Json | ExportFormat::DvlcCalib => "application/json",
+            ExportFormat::TfStatic | ExportFormat::OpencvYaml | ExportFormat::Autoware => {
+                "application/yaml"
+            }
             ExportFormat::Urdf => "application/xml",
             ExportFormat::Kitti => "text/plain; charset=utf-8",
         }
@@ -75,9 +87,40 @@ impl ExportFormat {
             ExportFormat::Urdf => ".urdf",
             ExportFormat::OpencvYaml => "-opencv.yaml",
             ExportFormat::Kitti => "-calib.txt",
+            ExportFormat::Autoware => "-sensor_kit_calibration.yaml",
+            ExportFormat::DvlcCalib => "-calib.json",
         };
         format!("{job_id}{suffix}")
     }
+}
+
+/// What an export may be asked besides its format.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct ExportOptions {
+    /// Write a KITTI calib for a lens with distortion, which KITTI cannot hold: it is dropped.
+    pub drop_distortion: bool,
+}
+
+/// Why a format cannot hold a job's camera.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum ExportError {
+    /// The format has no distortion; the camera has some.
+    #[error(
+        "{format} holds no lens distortion, and this camera's is {model} [{coefficients}]: export \
+         opencv-yaml or json, which keep it, or ask for {format} with drop_distortion=true \
+         (--drop-distortion) to write it without"
+    )]
+    DistortionDropped {
+        format: &'static str,
+        model: &'static str,
+        coefficients: String,
+    },
+    /// The format has no such camera model.
+    #[error("{format} has no {model} camera model: export opencv-yaml or json")]
+    ModelUnsupported {
+        format: &'static str,
+        model: &'static str,
+    },
 }
 
 /// Everything an export needs.
@@ -191,8 +234,41 @@ fn join(values: &[f64]) -> String {
         .join(" ")
 }
 
+/// OpenCV's and ROS's five `plumb_bob` coefficients for a lens without distortion: OpenCV takes
+/// 4, 5, 8, 12 or 14 coefficients, never none.
+fn opencv_distortion(camera: &CameraModel) -> Vec<f64> {
+    let d = camera.distortion.coefficients();
+    if d.is_empty() { vec![0.0; 5] } else { d }
+}
+
+/// The camera's body link (x forward, y left, z up, as Autoware and REP 103 name links) for its
+/// optical frame (x right, y down, z forward): `optical_from_link`, and the link's name.
+fn body_link(camera_frame: &str) -> (RigidTransform, String) {
+    // The link's axes seen in the optical frame: forward is +z, left is −x, up is −y.
+    let optical_from_link =
+        glam::DMat3::from_cols(glam::DVec3::Z, glam::DVec3::NEG_X, glam::DVec3::NEG_Y);
+    let transform = RigidTransform::new(
+        glam::DQuat::from_mat3(&optical_from_link),
+        glam::DVec3::ZERO,
+    );
+    let stem = ["_optical_frame", "_optical_link", "_optical"]
+        .iter()
+        .find_map(|suffix| camera_frame.strip_suffix(suffix))
+        .unwrap_or(camera_frame);
+    let name = if stem.ends_with("link") {
+        stem.to_owned()
+    } else {
+        format!("{stem}_link")
+    };
+    (transform, name)
+}
+
 /// Renders the extrinsic in `format`.
-pub fn render(format: ExportFormat, e: &Extrinsic<'_>) -> String {
+pub fn render(
+    format: ExportFormat,
+    e: &Extrinsic<'_>,
+    options: ExportOptions,
+) -> Result<String, ExportError> {
     let m = *e.result.camera_from_lidar.matrix();
     // The TF/URDF convention: the child's pose in the parent, here the camera in the lidar frame.
     let lidar_from_camera = e.result.camera_from_lidar.transform().inverse();
@@ -242,20 +318,23 @@ pub fn render(format: ExportFormat, e: &Extrinsic<'_>) -> String {
             let [roll, pitch, yaw] = roll_pitch_yaw_rad(&lidar_from_camera);
             let _ = write!(
                 out,
-                "<!-- xrcal job {job}: camera pose in the lidar frame; {made} -->\n\
-                 <joint name=\"{parent}_to_{child}\" type=\"fixed\">\n  <parent link=\"{parent}\"/>\n  <child link=\"{child}\"/>\n  <origin xyz=\"{:.9} {:.9} {:.9}\" rpy=\"{roll:.12} {pitch:.12} {yaw:.12}\"/>\n</joint>\n",
+                "<?xml version=\"1.0\"?>\n\
+                 <!-- xrcal job {job}: camera pose in the lidar frame; {made} -->\n\
+                 <robot name=\"xrcal_{robot}\">\n  <link name=\"{parent}\"/>\n  <link name=\"{child}\"/>\n  \
+                 <joint name=\"{parent}_to_{child}\" type=\"fixed\">\n    <parent link=\"{parent}\"/>\n    <child link=\"{child}\"/>\n    <origin xyz=\"{:.9} {:.9} {:.9}\" rpy=\"{roll:.12} {pitch:.12} {yaw:.12}\"/>\n  </joint>\n</robot>\n",
                 t.x,
                 t.y,
                 t.z,
                 job = comment_text(e.job_id),
                 made = e.provenance(),
+                robot = xml_attribute(e.job_id),
                 parent = xml_attribute(e.lidar_frame),
                 child = xml_attribute(e.camera_frame),
             );
         }
         ExportFormat::OpencvYaml => {
             let c = e.camera;
-            let d = e.camera.distortion.coefficients();
+            let d = opencv_distortion(c);
             let _ = write!(
                 out,
                 "%YAML:1.0\n---\n# xrcal job {job}: camera_from_lidar maps {lidar} points into {camera}\n# {made}\n\
@@ -278,34 +357,102 @@ pub fn render(format: ExportFormat, e: &Extrinsic<'_>) -> String {
                 cx = c.cx,
                 cy = c.cy,
                 model = e.camera.distortion.ros_model_name(),
-                nd = d.len().max(1),
-                dist = if d.is_empty() {
-                    "0.".to_owned()
-                } else {
-                    d.iter()
-                        .map(|v| format!("{v:.12e}"))
-                        .collect::<Vec<_>>()
-                        .join(", ")
-                },
+                nd = d.len(),
+                dist = d
+                    .iter()
+                    .map(|v| format!("{v:.12e}"))
+                    .collect::<Vec<_>>()
+                    .join(", "),
                 w = c.width,
                 h = c.height,
             );
         }
         ExportFormat::Kitti => {
             let c = e.camera;
-            let p2 = [
+            let d = c.distortion.coefficients();
+            if d.iter().any(|k| *k != 0.0) && !options.drop_distortion {
+                return Err(ExportError::DistortionDropped {
+                    format: format.as_str(),
+                    model: c.distortion.ros_model_name(),
+                    coefficients: d
+                        .iter()
+                        .map(|k| format!("{k}"))
+                        .collect::<Vec<_>>()
+                        .join(", "),
+                });
+            }
+            // KITTI readers take the lines by position (OpenPCDet: P2 is the third line), so
+            // all seven are written and there is no comment line: P0–P3 are this camera, the
+            // IMU is unknown (identity).
+            let p = join(&[
                 c.fx, 0.0, c.cx, 0.0, 0.0, c.fy, c.cy, 0.0, 0.0, 0.0, 1.0, 0.0,
-            ];
+            ]);
+            let identity = [1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0];
             let _ = write!(
                 out,
-                "P2: {}\nR0_rect: {}\nTr_velo_to_cam: {}\n",
-                join(&p2),
+                "P0: {p}\nP1: {p}\nP2: {p}\nP3: {p}\nR0_rect: {}\nTr_velo_to_cam: {}\nTr_imu_to_velo: {}\n",
                 join(&[1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0]),
                 join(&matrix_rows(&m, 3)),
+                join(&identity),
             );
         }
+        ExportFormat::Autoware => {
+            let (optical_from_link, link) = body_link(e.camera_frame);
+            let lidar_from_link = lidar_from_camera.compose(&optical_from_link);
+            let [roll, pitch, yaw] = roll_pitch_yaw_rad(&lidar_from_link);
+            let t = lidar_from_link.translation_m;
+            let _ = write!(
+                out,
+                "# xrcal job {job}: the camera's body link {link_comment} (x forward, y left, z up) in the\n\
+                 # lidar frame; its optical frame {camera} is the link turned by rpy (-pi/2, 0, -pi/2).\n\
+                 # {made}\n\
+                 {parent}:\n  {child}:\n    x: {:.9}\n    y: {:.9}\n    z: {:.9}\n    roll: {roll:.12}\n    pitch: {pitch:.12}\n    yaw: {yaw:.12}\n",
+                t.x,
+                t.y,
+                t.z,
+                job = comment_text(e.job_id),
+                link_comment = comment_text(&link),
+                camera = comment_text(e.camera_frame),
+                made = e.provenance(),
+                parent = yaml_string(e.lidar_frame),
+                child = yaml_string(&link),
+            );
+        }
+        ExportFormat::DvlcCalib => {
+            let c = e.camera;
+            let camera_model = match c.distortion {
+                Distortion::None | Distortion::PlumbBob { .. } => "plumb_bob",
+                Distortion::Equidistant { .. } => "fisheye",
+                Distortion::RationalPolynomial { .. } => {
+                    return Err(ExportError::ModelUnsupported {
+                        format: format.as_str(),
+                        model: c.distortion.ros_model_name(),
+                    });
+                }
+            };
+            let value = serde_json::json!({
+                "camera": {
+                    "camera_model": camera_model,
+                    "distortion_coeffs": opencv_distortion(c),
+                    "intrinsics": [c.fx, c.fy, c.cx, c.cy],
+                },
+                "meta": {
+                    "xrcal_job": e.job_id,
+                    "lidar_frame": e.lidar_frame,
+                    "camera_frame": e.camera_frame,
+                    "image_width": c.width,
+                    "image_height": c.height,
+                    "made": e.provenance_line(),
+                },
+                "results": {
+                    "T_lidar_camera": [t.x, t.y, t.z, q.x, q.y, q.z, q.w],
+                },
+            });
+            out = serde_json::to_string_pretty(&value).unwrap_or_default();
+            out.push('\n');
+        }
     }
-    out
+    Ok(out)
 }
 
 #[cfg(test)]
@@ -367,7 +514,7 @@ mod tests {
             camera_frame: "cam\"2",
             ..extrinsic(&delivered, &camera)
         };
-        let tf = render(ExportFormat::TfStatic, &e);
+        let tf = render(ExportFormat::TfStatic, &e, ExportOptions::default()).unwrap();
         // The name stays inside its comment line: one `transforms:` key, the comment then it.
         let keys: Vec<&str> = tf.lines().filter(|l| !l.starts_with('#')).collect();
         assert_eq!(
@@ -377,7 +524,7 @@ mod tests {
         );
         assert!(tf.lines().take(3).nth(2) == Some("transforms:"), "{tf}");
         assert!(tf.contains("child_frame_id: \"cam\\\"2\""), "{tf}");
-        let urdf = render(ExportFormat::Urdf, &e);
+        let urdf = render(ExportFormat::Urdf, &e, ExportOptions::default()).unwrap();
         assert_eq!(urdf.matches("-->").count(), 1, "{urdf}");
         assert!(urdf.contains("<child link=\"cam&quot;2\"/>"), "{urdf}");
     }
@@ -412,14 +559,14 @@ mod tests {
         let (pose, camera) = sample();
         let delivered = result(pose);
         let e = extrinsic(&delivered, &camera);
-        let tf = render(ExportFormat::TfStatic, &e);
+        let tf = render(ExportFormat::TfStatic, &e, ExportOptions::default()).unwrap();
         assert!(
             tf.contains("frame_id: \"velo_link\"")
                 && tf.contains("child_frame_id: \"cam2_optical\"")
         );
         let t = pose.inverse().translation_m;
         assert!(tf.contains(&format!("x: {:.9}", t.x)), "{tf}");
-        let kitti = render(ExportFormat::Kitti, &e);
+        let kitti = render(ExportFormat::Kitti, &e, ExportOptions::default()).unwrap();
         let tr: Vec<f64> = kitti
             .lines()
             .find_map(|l| l.strip_prefix("Tr_velo_to_cam: "))
@@ -430,8 +577,10 @@ mod tests {
         let m = pose.to_row_major();
         assert_eq!(tr.len(), 12);
         assert!((tr[3] - m[0][3]).abs() < 1e-12 && (tr[4] - m[1][0]).abs() < 1e-12);
-        let json: serde_json::Value =
-            serde_json::from_str(&render(ExportFormat::Json, &e)).unwrap();
+        let json: serde_json::Value = serde_json::from_str(
+            &render(ExportFormat::Json, &e, ExportOptions::default()).unwrap(),
+        )
+        .unwrap();
         assert_eq!(json["lidar_frame"], "velo_link");
         let back: [[f64; 4]; 4] =
             serde_json::from_value(json["camera_from_lidar"].clone()).unwrap();
@@ -439,9 +588,9 @@ mod tests {
         assert_eq!(json["method"], "manual+refined");
         assert_eq!(json["uncertainty"]["rotation_deg"], 0.25);
         assert_eq!(json["submitted_by"], "alice");
-        let cv = render(ExportFormat::OpencvYaml, &e);
+        let cv = render(ExportFormat::OpencvYaml, &e, ExportOptions::default()).unwrap();
         assert!(cv.starts_with("%YAML:1.0") && cv.contains("image_width: 1242"));
-        let urdf = render(ExportFormat::Urdf, &e);
+        let urdf = render(ExportFormat::Urdf, &e, ExportOptions::default()).unwrap();
         assert!(
             urdf.contains("<parent link=\"velo_link\"/>")
                 && urdf.contains("<child link=\"cam2_optical\"/>")

@@ -252,8 +252,14 @@ async fn full_flow(db: &TestDb) -> anyhow::Result<()> {
 
     // Every export over HTTP, for the vehicle and an operator: its type, its file name, the
     // delivered pose inside; `xrcal export --server` prints the same bytes.
+    // The synthetic camera has distortion, which KITTI drops only when asked (refused below).
     for format in ExportFormat::ALL {
-        let path = format!("/api/v1/jobs/{other}/export?format={}", format.as_str());
+        let lossy = format == ExportFormat::Kitti;
+        let path = format!(
+            "/api/v1/jobs/{other}/export?format={}{}",
+            format.as_str(),
+            if lossy { "&drop_distortion=true" } else { "" }
+        );
         for token in [&vehicle, &operator] {
             let response = server
                 .http
@@ -292,6 +298,7 @@ async fn full_flow(db: &TestDb) -> anyhow::Result<()> {
                 let cli = tokio::process::Command::new(env!("CARGO_BIN_EXE_xrcal"))
                     .args(["export", &other, "--format", format.as_str(), "--server"])
                     .arg(&server.base)
+                    .args(lossy.then_some("--drop-distortion"))
                     .env("XRCAL_TOKEN", &operator)
                     .output()
                     .await?;
@@ -320,6 +327,11 @@ async fn full_flow(db: &TestDb) -> anyhow::Result<()> {
             "bad_query",
         ),
         (format!("/api/v1/jobs/{other}/export"), 400, "bad_query"),
+        (
+            format!("/api/v1/jobs/{other}/export?format=kitti"),
+            422,
+            "lens_not_representable",
+        ),
     ] {
         let (got, body) = server.get_json(&path, Some(&operator)).await;
         assert_eq!(

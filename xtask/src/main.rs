@@ -29,7 +29,8 @@ fn main() -> anyhow::Result<()> {
         Some("setup") => {
             setup()?;
             setup_apt()?;
-            setup_npm(&root)
+            setup_npm(&root)?;
+            setup_python(&root)
         }
         Some("build-web") => build_web(&root, None),
         Some("test") => test(&root, &args[1..]),
@@ -185,6 +186,31 @@ fn setup_npm(root: &Path) -> anyhow::Result<()> {
     run(&mut npm)
 }
 
+/// The Python consumers the export test reads files with, in `tests/.venv`, installed again
+/// when `tests/exports/requirements.txt` changes (a copy of it in the venv says what is in).
+fn setup_python(root: &Path) -> anyhow::Result<()> {
+    step("setup: Python packages for the export test");
+    let requirements = root.join("tests").join("exports").join("requirements.txt");
+    let venv = root.join("tests").join(".venv");
+    let installed = venv.join("xrcal-requirements.txt");
+    let wanted = std::fs::read(&requirements)?;
+    if std::fs::read(&installed).is_ok_and(|have| have == wanted) {
+        eprintln!("tests/.venv up to date");
+        return Ok(());
+    }
+    let python = std::env::var("XRCAL_SETUP_PYTHON").unwrap_or_else(|_| "python3".into());
+    run(Command::new(python)
+        .arg("-m")
+        .arg("venv")
+        .arg("--clear")
+        .arg(&venv))?;
+    run(Command::new(venv.join("bin").join("pip"))
+        .args(["install", "--quiet", "--disable-pip-version-check", "-r"])
+        .arg(&requirements))?;
+    std::fs::write(&installed, wanted)?;
+    Ok(())
+}
+
 /// Installs what the tests need, skipping whatever is already there.
 fn setup() -> anyhow::Result<()> {
     step("setup: rust wasm target");
@@ -299,6 +325,7 @@ fn test(root: &Path, extra: &[String]) -> anyhow::Result<()> {
     setup()?;
     setup_apt()?;
     setup_npm(root)?;
+    setup_python(root)?;
     let lints = ClippyAsCompiler::find()?;
     step("fmt");
     run(cargo().args(["fmt", "--all", "--check"]))?;

@@ -1,12 +1,13 @@
-//! `xrcal export JOB_ID --format json|tf-static|urdf|opencv-yaml|kitti` from a server
+//! `xrcal export JOB_ID --format json|tf-static|urdf|opencv-yaml|kitti|autoware|dvlc-calib` from a server
 //! (`--server URL`, a token in `--token` or `XRCAL_TOKEN`: `GET /jobs/{id}/export`), or from the
 //! database itself (`--database URL`, the default without `--server`).
 
+use xrcal_shared::protocol::ErrorCode;
 use xrcal_shared::protocol::routes::{JobEndpoint, Route};
 
 use super::{Failure, server_error};
 use crate::config::DEFAULT_DATABASE_URL;
-use crate::export::ExportFormat;
+use crate::export::{ExportFormat, ExportOptions};
 use crate::service::exports::export_job;
 use crate::storage::Store;
 
@@ -17,6 +18,9 @@ pub(crate) struct ExportArgs {
     /// Output format.
     #[arg(long, value_enum)]
     format: ExportFormat,
+    /// `kitti` only: write it for a lens with distortion, which KITTI cannot hold (dropped).
+    #[arg(long)]
+    drop_distortion: bool,
     /// Ask this server, e.g. http://127.0.0.1:8080 (no database access needed).
     #[arg(long, conflicts_with = "database")]
     server: Option<String>,
@@ -45,10 +49,15 @@ async fn from_server(args: &ExportArgs, server: &str) -> Result<String, Failure>
         .as_deref()
         .ok_or_else(|| Failure::usage("--server needs a token: --token or XRCAL_TOKEN"))?;
     let url = format!(
-        "{}{}?format={}",
+        "{}{}?format={}{}",
         server.trim_end_matches('/'),
         Route::JobPart(&args.job_id, JobEndpoint::Export).path(),
-        args.format.as_str()
+        args.format.as_str(),
+        if args.drop_distortion {
+            "&drop_distortion=true"
+        } else {
+            ""
+        }
     );
     let response = reqwest::Client::new()
         .get(&url)
@@ -81,7 +90,13 @@ async fn from_database(args: &ExportArgs) -> Result<String, Failure> {
         .await
         .map_err(|e| Failure::internal(&e, false))?
         .ok_or_else(|| Failure::not_found(format!("no job {} in {url}", args.job_id)))?;
-    export_job(&job, args.format)
+    let options = ExportOptions {
+        drop_distortion: args.drop_distortion,
+    };
+    export_job(&job, args.format, options)
         .map(|file| file.text)
-        .map_err(|e| Failure::not_found(e.body().message))
+        .map_err(|e| match e.code() {
+            ErrorCode::LensNotRepresentable => Failure::refused(e.body().message),
+            _ => Failure::not_found(e.body().message),
+        })
 }

@@ -6,7 +6,7 @@ use xrcal_shared::protocol::{ErrorCode, JobStatus};
 use super::access::visible_job;
 use super::{ApiResult, AppError, AppState};
 use crate::auth::Principal;
-use crate::export::{ExportFormat, Extrinsic, render};
+use crate::export::{ExportFormat, ExportOptions, Extrinsic, render};
 use crate::storage::JobRecord;
 
 /// An export, ready to send.
@@ -20,9 +20,14 @@ pub struct ExportFile {
     pub text: String,
 }
 
-/// Renders a delivered job in `format`; `not_delivered` before there is a result. The frames
-/// are the scan's own (a scan without frame ids gets `lidar` and the camera's name).
-pub fn export_job(job: &JobRecord, format: ExportFormat) -> ApiResult<ExportFile> {
+/// Renders a delivered job in `format`; `not_delivered` before there is a result,
+/// `lens_not_representable` where the format cannot hold the camera. The frames are the scan's
+/// own (a scan without frame ids gets `lidar` and the camera's name).
+pub fn export_job(
+    job: &JobRecord,
+    format: ExportFormat,
+    options: ExportOptions,
+) -> ApiResult<ExportFile> {
     let (Some(result), JobStatus::Delivered) = (&job.result, job.status) else {
         return Err(AppError::new(
             ErrorCode::NotDelivered,
@@ -46,7 +51,8 @@ pub fn export_job(job: &JobRecord, format: ExportFormat) -> ApiResult<ExportFile
     Ok(ExportFile {
         format,
         file_name: format.file_name(&job.job_id),
-        text: render(format, &extrinsic),
+        text: render(format, &extrinsic, options)
+            .map_err(|e| AppError::new(ErrorCode::LensNotRepresentable, e.to_string()))?,
     })
 }
 
@@ -56,7 +62,8 @@ pub async fn export(
     principal: &Principal,
     job_id: &str,
     format: ExportFormat,
+    options: ExportOptions,
 ) -> ApiResult<ExportFile> {
     let job = visible_job(state, principal, job_id).await?;
-    export_job(&job, format)
+    export_job(&job, format, options)
 }

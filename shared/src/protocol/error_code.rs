@@ -90,6 +90,8 @@ pub enum ErrorCode {
     NotHolder,
     /// The job has no delivered result yet (409).
     NotDelivered,
+    /// The export format cannot hold the job's camera (its distortion or model) (422).
+    LensNotRepresentable,
     /// An edit's `seq` skips ahead of the session.
     SeqGap,
     /// An edit's `seq` holds another edit (written by another connection of the claim).
@@ -108,7 +110,7 @@ pub enum ErrorCode {
 
 impl ErrorCode {
     /// Every code the service sends ([`ErrorCode::Other`] is only read).
-    pub const ALL: [ErrorCode; 42] = [
+    pub const ALL: [ErrorCode; 43] = [
         ErrorCode::Unauthorized,
         ErrorCode::Forbidden,
         ErrorCode::NotFound,
@@ -146,6 +148,7 @@ impl ErrorCode {
         ErrorCode::ClaimedByOther,
         ErrorCode::NotHolder,
         ErrorCode::NotDelivered,
+        ErrorCode::LensNotRepresentable,
         ErrorCode::SeqGap,
         ErrorCode::SeqConflict,
         ErrorCode::BadEdit,
@@ -193,6 +196,7 @@ impl ErrorCode {
             ErrorCode::ClaimedByOther => "claimed_by_other",
             ErrorCode::NotHolder => "not_holder",
             ErrorCode::NotDelivered => "not_delivered",
+            ErrorCode::LensNotRepresentable => "lens_not_representable",
             ErrorCode::SeqGap => "seq_gap",
             ErrorCode::SeqConflict => "seq_conflict",
             ErrorCode::BadEdit => "bad_edit",
@@ -241,6 +245,7 @@ impl ErrorCode {
             | ErrorCode::NoCamera
             | ErrorCode::NoTransform
             | ErrorCode::ScanInvalid
+            | ErrorCode::LensNotRepresentable
             | ErrorCode::RefineFailed => 422,
             ErrorCode::NotReady
             | ErrorCode::NotClaimable
