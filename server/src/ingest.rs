@@ -27,6 +27,12 @@ pub enum IngestError {
         "not an MCAP file: it does not start with the MCAP magic bytes; upload the .mcap file a ROS 2 recorder writes"
     )]
     NotMcap,
+    /// Another recorder's file: what it is and the command that converts it.
+    #[error("this is {what}, not MCAP: {convert}, and upload the .mcap")]
+    OtherRecording {
+        what: &'static str,
+        convert: &'static str,
+    },
     /// The file ends before its footer: an upload cut short.
     #[error(
         "the MCAP file is truncated ({size_bytes} bytes, no end magic); upload the whole file again"
@@ -68,7 +74,7 @@ impl IngestError {
     pub fn code(&self) -> ErrorCode {
         match self {
             Self::FileTooLarge { .. } => ErrorCode::ScanTooLarge,
-            Self::NotMcap => ErrorCode::NotMcap,
+            Self::NotMcap | Self::OtherRecording { .. } => ErrorCode::NotMcap,
             Self::Truncated { .. } => ErrorCode::ScanTruncated,
             Self::ChunkTooLarge { .. } | Self::DecompressedTooLarge { .. } => {
                 ErrorCode::ChunkTooLarge
@@ -175,6 +181,25 @@ pub struct McapPlan {
     pub total_chunk_bytes: u64,
 }
 
+/// A ROS 1 bag or a rosbag2 SQLite file, told by its first bytes.
+fn other_recording(bytes: &[u8]) -> Option<IngestError> {
+    if bytes.starts_with(b"#ROSBAG V2.0") {
+        return Some(IngestError::OtherRecording {
+            what: "a ROS 1 bag",
+            convert: "convert it with the mcap CLI (`mcap convert scan.bag scan.mcap`)",
+        });
+    }
+    if bytes.starts_with(b"SQLite format 3\0") {
+        return Some(IngestError::OtherRecording {
+            what: "a rosbag2 SQLite file (.db3)",
+            convert: "convert it with the mcap CLI (`mcap convert scan.db3 scan.mcap \
+                      --ament-prefix-path $AMENT_PREFIX_PATH`), or record with \
+                      `ros2 bag record -s mcap`",
+        });
+    }
+    None
+}
+
 /// Checks the file's framing and sizes and plans its decoding ([`McapPlan`]). A chunk is skipped
 /// only when its message indexes name channels that are all defined outside chunks and all on
 /// schemas the scan does not use; a chunk without indexes is always read.
@@ -187,7 +212,7 @@ pub fn plan_mcap(bytes: &[u8], limits: &ScanLimits) -> Result<McapPlan, IngestEr
         });
     }
     if !bytes.starts_with(MCAP_MAGIC) {
-        return Err(IngestError::NotMcap);
+        return Err(other_recording(bytes).unwrap_or(IngestError::NotMcap));
     }
     if !bytes.ends_with(MCAP_MAGIC) || bytes.len() < 2 * MCAP_MAGIC.len() {
         return Err(IngestError::Truncated { size_bytes });

@@ -185,6 +185,24 @@ fn bad_scans_fail_with_typed_errors_and_bounded_memory() {
         true,
     ));
 
+    // Other recorders' files say what they are and how to convert them.
+    let mut bag = b"#ROSBAG V2.0\n".to_vec();
+    bag.extend(std::iter::repeat_n(0u8, 4096));
+    cases.push((
+        "a ROS 1 bag",
+        bag,
+        |e| e.code() == ErrorCode::NotMcap && e.to_string().contains("mcap convert scan.bag"),
+        true,
+    ));
+    let mut db3 = b"SQLite format 3\0".to_vec();
+    db3.extend(std::iter::repeat_n(0u8, 4096));
+    cases.push((
+        "a rosbag2 .db3",
+        db3,
+        |e| e.code() == ErrorCode::NotMcap && e.to_string().contains("ros2 bag record -s mcap"),
+        true,
+    ));
+
     let mut random_after_magic = good[..8].to_vec();
     random_after_magic.extend(std::iter::repeat_n(0xA5u8, 4096));
     random_after_magic.extend_from_slice(&good[..8]);

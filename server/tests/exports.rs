@@ -6,7 +6,9 @@
 //! pixels `CameraModel::project` gives.
 #![allow(clippy::unwrap_used)] // test code: a panic is the failure report
 
-use std::path::{Path, PathBuf};
+mod common;
+
+use std::path::Path;
 use std::process::Command;
 
 use glam::DVec3;
@@ -15,15 +17,6 @@ use xrcal_server::export::{ExportError, ExportFormat, ExportOptions, Extrinsic, 
 use xrcal_shared::camera::{CameraModel, Distortion};
 use xrcal_shared::pose::RigidTransform;
 use xrcal_shared::protocol::{JobResult, ResultMethod, Uncertainty};
-
-/// The Python with the consumers installed: `XRCAL_PYTHON`, or `tests/.venv` (made by
-/// `cargo xtask setup`).
-fn python() -> PathBuf {
-    std::env::var_os("XRCAL_PYTHON").map_or_else(
-        || Path::new(env!("CARGO_MANIFEST_DIR")).join("../tests/.venv/bin/python"),
-        PathBuf::from,
-    )
-}
 
 fn cameras() -> Vec<(&'static str, CameraModel)> {
     let pinhole = CameraModel::pinhole(1242, 375, 721.5377, 721.5377, 609.5593, 172.854);
@@ -69,13 +62,7 @@ fn cameras() -> Vec<(&'static str, CameraModel)> {
 
 #[test]
 fn every_export_is_read_right_by_its_consumer() {
-    let python = python();
-    assert!(
-        python.exists(),
-        "{} is missing: run `cargo xtask setup` (it installs tests/exports/requirements.txt), or \
-         set XRCAL_PYTHON to a Python that has them",
-        python.display()
-    );
+    let python = common::venv_python();
     let dir =
         Path::new(env!("CARGO_TARGET_TMPDIR")).join(format!("exports-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);

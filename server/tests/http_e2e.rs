@@ -357,6 +357,13 @@ async fn full_flow(db: &TestDb) -> anyhow::Result<()> {
         "{metrics}"
     );
     assert!(metrics.contains(&format!("xrcal_uploads_total {}", scans.len())));
+    // Each scan's meshing and each refinement waited in the queue once.
+    let waits: u64 = metrics
+        .lines()
+        .find_map(|l| l.strip_prefix("xrcal_queue_wait_seconds_count "))
+        .and_then(|n| n.parse().ok())
+        .unwrap_or(0);
+    assert!(waits >= scans.len() as u64, "{metrics}");
     let (status, ready) = server.get_json("/readyz", None).await;
     assert_eq!((status, ready["status"].as_str()), (200, Some("ready")));
     Ok(())
@@ -393,6 +400,18 @@ async fn openapi_lists_every_route(db: &TestDb) -> anyhow::Result<()> {
             "{path} missing from the OpenAPI document"
         );
     }
+    // The document is valid OpenAPI, by the validator tools use (openapi-spec-validator).
+    let file = common::temp_dir("openapi").join("openapi.json");
+    std::fs::write(&file, doc.to_string())?;
+    let validator = common::venv_python().with_file_name("openapi-spec-validator");
+    let checked = std::process::Command::new(&validator).arg(&file).output()?;
+    assert!(
+        checked.status.success(),
+        "{}: {}{}",
+        validator.display(),
+        String::from_utf8_lossy(&checked.stdout),
+        String::from_utf8_lossy(&checked.stderr)
+    );
     Ok(())
 }
 
@@ -814,6 +833,20 @@ async fn tokens_expire_and_are_revoked(db: &TestDb) -> anyhow::Result<()> {
     assert!(!admin(&["revoke-token", "tok_nope"]).status.success());
     let (status, body) = server.get_json("/api/v1/jobs", Some(&carol)).await;
     assert_eq!(status, 401, "{body}");
+    let refused = server
+        .http
+        .get(format!("{}/api/v1/jobs", server.base))
+        .bearer_auth(&carol)
+        .send()
+        .await?;
+    assert_eq!(
+        refused
+            .headers()
+            .get("www-authenticate")
+            .map(|v| v.as_bytes()),
+        Some(&b"Bearer realm=\"xrcal\""[..]),
+        "a 401 names its scheme (RFC 6750)"
+    );
     assert!(
         body["error"]["message"]
             .as_str()

@@ -12,6 +12,13 @@ impl IntoResponse for AppError {
         let status =
             StatusCode::from_u16(self.status()).unwrap_or(StatusCode::INTERNAL_SERVER_ERROR);
         let mut response = (status, Json(ApiError { error: self.body() })).into_response();
+        // RFC 6750: a 401 names the scheme it wants.
+        if status == StatusCode::UNAUTHORIZED {
+            response.headers_mut().insert(
+                header::WWW_AUTHENTICATE,
+                HeaderValue::from_static("Bearer realm=\"xrcal\""),
+            );
+        }
         if let Some(secs) = self.retry_after_secs() {
             response
                 .headers_mut()

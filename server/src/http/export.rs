@@ -14,8 +14,10 @@ use crate::service::{ApiResult, AppError, AppState};
 /// Query of the export endpoint.
 #[derive(Debug, Deserialize, utoipa::IntoParams)]
 #[serde(deny_unknown_fields)]
+#[into_params(parameter_in = Query)]
 pub struct ExportQuery {
     /// `json`, `tf-static`, `urdf`, `opencv-yaml`, `kitti`, `autoware` or `dvlc-calib`.
+    #[param(inline)]
     format: ExportFormat,
     /// `kitti` only: write it for a lens with distortion, which it drops.
     #[serde(default)]

@@ -14,6 +14,7 @@ use crate::storage::{JobFilter, StoreError};
 /// Query of `GET /jobs`.
 #[derive(Debug, Deserialize, utoipa::IntoParams)]
 #[serde(deny_unknown_fields)]
+#[into_params(parameter_in = Query)]
 pub struct ListQuery {
     /// Only jobs in this status.
     status: Option<String>,

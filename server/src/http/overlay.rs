@@ -13,8 +13,10 @@ use crate::service::{ApiResult, AppState};
 /// Query of the overlay endpoint.
 #[derive(Debug, Deserialize, utoipa::IntoParams)]
 #[serde(deny_unknown_fields)]
+#[into_params(parameter_in = Query)]
 pub struct OverlayQuery {
     /// `initial`, `current` or `result`.
+    #[param(inline)]
     pose: Option<OverlayPose>,
 }
 

@@ -17,6 +17,7 @@ use crate::service::{ApiResult, AppError, AppState};
 /// Query of the result endpoint.
 #[derive(Debug, Deserialize, utoipa::IntoParams)]
 #[serde(deny_unknown_fields)]
+#[into_params(parameter_in = Query)]
 pub struct ResultQuery {
     /// Seconds to wait for delivery (capped by the server, 60 by default).
     wait: Option<f64>,

@@ -599,6 +599,8 @@ pub struct WorkItem {
     pub attempts: i32,
     /// Claims allowed.
     pub max_attempts: i32,
+    /// When it became due (queued, or its retry's backoff ended), ms since the epoch.
+    pub due_at_ms: i64,
 }
 
 impl WorkItem {

@@ -99,7 +99,7 @@ impl Store {
                  WHERE (state = 'queued' AND run_after <= $3) \
                     OR (state = 'running' AND lease_expires_at <= $3) \
                  ORDER BY priority DESC, id LIMIT 1{skip_locked}) \
-             RETURNING id, kind, subject, payload, attempts, max_attempts"
+             RETURNING id, kind, subject, payload, attempts, max_attempts, run_after"
         );
         let row = sqlx::query(AssertSqlSafe(sql))
             .bind(worker_id)
@@ -120,6 +120,7 @@ impl Store {
             work: Work::from_columns(&kind, column(&row, "subject")?, &payload),
             attempts: i32::try_from(attempts).context("attempts out of range")?,
             max_attempts: i32::try_from(max_attempts).context("max_attempts out of range")?,
+            due_at_ms: column(&row, "run_after")?,
         }))
     }
 

@@ -62,6 +62,13 @@ async fn run_worker(state: AppState, worker_id: String) {
         notified.as_mut().enable();
         match state.store.claim_work(&worker_id, now_ms(), lease_ms).await {
             Ok(Some(item)) => {
+                // The wait of an item's first claim: a takeover's is the dead worker's.
+                if item.attempts == 1 {
+                    let waited_ms = now_ms().saturating_sub(item.due_at_ms);
+                    state
+                        .metrics
+                        .record_queue_wait(u64::try_from(waited_ms).unwrap_or(0));
+                }
                 run_item(&state, &worker_id, item).await;
                 continue;
             }

@@ -31,6 +31,22 @@ pub fn shared_data_dir() -> Option<PathBuf> {
 #[allow(unused_imports)]
 pub use xrcal_server::cli::eval::scans_below;
 
+/// The Python of `tests/.venv`, where `cargo xtask setup` installs the consumers the tests read
+/// files with (`tests/exports/requirements.txt`); `XRCAL_PYTHON` overrides it.
+pub fn venv_python() -> PathBuf {
+    let python = std::env::var_os("XRCAL_PYTHON").map_or_else(
+        || Path::new(env!("CARGO_MANIFEST_DIR")).join("../tests/.venv/bin/python"),
+        PathBuf::from,
+    );
+    assert!(
+        python.exists(),
+        "{} is missing: run `cargo xtask setup` (it installs tests/exports/requirements.txt), or \
+         set XRCAL_PYTHON to a Python that has them",
+        python.display()
+    );
+    python
+}
+
 /// A fresh temporary directory under the target dir (never the working directory).
 pub fn temp_dir(name: &str) -> PathBuf {
     let dir = Path::new(env!("CARGO_TARGET_TMPDIR")).join(format!("{name}-{}", std::process::id()));

@@ -140,7 +140,10 @@ pub fn decode_point_cloud(
     let x = required(&["x"])?;
     let y = required(&["y"])?;
     let z = required(&["z"])?;
-    let intensity = field_reader(msg, &["intensity", "reflectance", "i"])?.map(|(r, _)| r);
+    // Velodyne, Hesai and most drivers say `intensity`; Ouster's calibrated one and Livox's are
+    // `reflectivity`.
+    let intensity =
+        field_reader(msg, &["intensity", "reflectivity", "reflectance", "i"])?.map(|(r, _)| r);
     let ring = field_reader(msg, &["ring", "laser_id", "channel"])?.map(|(r, _)| r);
 
     let point_step = msg.point_step as usize;
@@ -276,6 +279,36 @@ mod tests {
         assert_eq!(cloud.positions_m, vec![[1.0, 2.0, 3.0], [-4.0, 5.5, -6.0]]);
         assert_eq!(cloud.intensities, Some(vec![200.0, 9.0]));
         assert_eq!(cloud.rings, Some(vec![7, 3]));
+    }
+
+    #[test]
+    fn ouster_reflectivity_is_the_intensity() {
+        // x, y, z f32, then Ouster's reflectivity u16 (datatype 4).
+        let mut data = Vec::new();
+        for (x, reflectivity) in [(2.0f32, 310u16), (3.0, 12)] {
+            for v in [x, 0.5, -1.0] {
+                data.extend_from_slice(&v.to_le_bytes());
+            }
+            data.extend_from_slice(&reflectivity.to_le_bytes());
+        }
+        let msg = PointCloud2Msg {
+            header: Header::default(),
+            height: 1,
+            width: 2,
+            fields: vec![
+                field("x", 0, 7),
+                field("y", 4, 7),
+                field("z", 8, 7),
+                field("reflectivity", 12, 4),
+            ],
+            is_bigendian: false,
+            point_step: 14,
+            row_step: 28,
+            data: &data,
+            is_dense: true,
+        };
+        let (cloud, _) = decode_point_cloud(&msg, &ScanLimits::default()).unwrap();
+        assert_eq!(cloud.intensities, Some(vec![310.0, 12.0]));
     }
 
     #[test]
