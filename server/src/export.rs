@@ -8,6 +8,7 @@ use std::fmt::Write as _;
 use xrcal_shared::camera::{CameraModel, Distortion};
 use xrcal_shared::pose::RigidTransform;
 use xrcal_shared::protocol::JobResult;
+use xrcal_shared::scan::tf::LidarMount;
 
 /// The export formats of `xrcal export` and `GET /jobs/{id}/export?format=`.
 #[derive(
@@ -19,6 +20,9 @@ pub enum ExportFormat {
     Json,
     /// A `geometry_msgs/TransformStamped` for `/tf_static` (parent: lidar, child: camera).
     TfStatic,
+    /// The lidar's corrected mount for `/tf_static`: its parent frame → the lidar, the one edge
+    /// of the vehicle's tree that changes when the lidar moved.
+    TfStaticMount,
     /// A URDF robot: the lidar link, the camera link and the fixed joint between them.
     Urdf,
     /// OpenCV `FileStorage` YAML with the extrinsic and the intrinsics.
@@ -33,9 +37,10 @@ pub enum ExportFormat {
 
 impl ExportFormat {
     /// Every format.
-    pub const ALL: [ExportFormat; 7] = [
+    pub const ALL: [ExportFormat; 8] = [
         ExportFormat::Json,
         ExportFormat::TfStatic,
+        ExportFormat::TfStaticMount,
         ExportFormat::Urdf,
         ExportFormat::OpencvYaml,
         ExportFormat::Kitti,
@@ -48,6 +53,7 @@ impl ExportFormat {
         match self {
             ExportFormat::Json => "json",
             ExportFormat::TfStatic => "tf-static",
+            ExportFormat::TfStaticMount => "tf-static-mount",
             ExportFormat::Urdf => "urdf",
             ExportFormat::OpencvYaml => "opencv-yaml",
             ExportFormat::Kitti => "kitti",
@@ -60,9 +66,10 @@ impl ExportFormat {
     pub fn media_type(self) -> &'static str {
         match self {
             ExportFormat::Json | ExportFormat::DvlcCalib => "application/json",
-            ExportFormat::TfStatic | ExportFormat::OpencvYaml | ExportFormat::Autoware => {
-                "application/yaml"
-            }
+            ExportFormat::TfStatic
+            | ExportFormat::TfStaticMount
+            | ExportFormat::OpencvYaml
+            | ExportFormat::Autoware => "application/yaml",
             ExportFormat::Urdf => "application/xml",
             ExportFormat::Kitti => "text/plain; charset=utf-8",
         }
@@ -84,6 +91,7 @@ impl ExportFormat {
         let suffix = match self {
             ExportFormat::Json => ".json",
             ExportFormat::TfStatic => "-tf_static.yaml",
+            ExportFormat::TfStaticMount => "-tf_static_mount.yaml",
             ExportFormat::Urdf => ".urdf",
             ExportFormat::OpencvYaml => "-opencv.yaml",
             ExportFormat::Kitti => "-calib.txt",
@@ -115,6 +123,13 @@ pub enum ExportError {
         model: &'static str,
         coefficients: String,
     },
+    /// The scan's TF tree gives the lidar no parent edge apart from the camera.
+    #[error(
+        "the scan's TF tree has no frame the lidar {lidar} hangs from apart from the camera \
+         {camera} (the lidar is the root, or the camera hangs from it): export tf-static, the \
+         camera's pose in the lidar frame"
+    )]
+    NoLidarMount { lidar: String, camera: String },
     /// The format has no such camera model.
     #[error("{format} has no {model} camera model: export opencv-yaml or json")]
     ModelUnsupported {
@@ -136,6 +151,8 @@ pub struct Extrinsic<'a> {
     pub result: &'a JobResult,
     /// The camera's intrinsics.
     pub camera: &'a CameraModel,
+    /// Where the lidar hangs in the scan's TF tree, seen from the camera, when it does.
+    pub lidar_mount: Option<&'a LidarMount<String>>,
 }
 
 impl Extrinsic<'_> {
@@ -263,6 +280,29 @@ fn body_link(camera_frame: &str) -> (RigidTransform, String) {
     (transform, name)
 }
 
+/// A `/tf_static` YAML of one `TransformStamped`, `parent_from_child`, after `comment` lines.
+fn transform_stamped_yaml(
+    comment: &str,
+    parent: &str,
+    child: &str,
+    parent_from_child: &RigidTransform,
+) -> String {
+    let t = parent_from_child.translation_m;
+    let q = parent_from_child.rotation;
+    format!(
+        "{comment}transforms:\n- header:\n    frame_id: {parent}\n  child_frame_id: {child}\n  transform:\n    translation:\n      x: {tx:.9}\n      y: {ty:.9}\n      z: {tz:.9}\n    rotation:\n      x: {qx:.12}\n      y: {qy:.12}\n      z: {qz:.12}\n      w: {qw:.12}\n",
+        parent = yaml_string(parent),
+        child = yaml_string(child),
+        tx = t.x,
+        ty = t.y,
+        tz = t.z,
+        qx = q.x,
+        qy = q.y,
+        qz = q.z,
+        qw = q.w,
+    )
+}
+
 /// Renders the extrinsic in `format`.
 pub fn render(
     format: ExportFormat,
@@ -295,23 +335,38 @@ pub fn render(
             out.push('\n');
         }
         ExportFormat::TfStatic => {
-            let _ = write!(
-                out,
-                "# xrcal job {job}: the camera's pose in the lidar frame (lidar_from_camera = camera_from_lidar⁻¹)\n\
-                 # {made}\n\
-                 transforms:\n\
-                 - header:\n    frame_id: {parent}\n  child_frame_id: {child}\n  transform:\n    translation:\n      x: {tx:.9}\n      y: {ty:.9}\n      z: {tz:.9}\n    rotation:\n      x: {qx:.12}\n      y: {qy:.12}\n      z: {qz:.12}\n      w: {qw:.12}\n",
-                job = comment_text(e.job_id),
-                made = e.provenance(),
-                parent = yaml_string(e.lidar_frame),
-                child = yaml_string(e.camera_frame),
-                tx = t.x,
-                ty = t.y,
-                tz = t.z,
-                qx = q.x,
-                qy = q.y,
-                qz = q.z,
-                qw = q.w,
+            let comment = format!(
+                "# xrcal job {}: the camera's pose in the lidar frame (lidar_from_camera = camera_from_lidar⁻¹)\n# {}\n",
+                comment_text(e.job_id),
+                e.provenance()
+            );
+            out =
+                transform_stamped_yaml(&comment, e.lidar_frame, e.camera_frame, &lidar_from_camera);
+        }
+        ExportFormat::TfStaticMount => {
+            let Some(mount) = e.lidar_mount else {
+                return Err(ExportError::NoLidarMount {
+                    lidar: e.lidar_frame.to_owned(),
+                    camera: e.camera_frame.to_owned(),
+                });
+            };
+            let parent_from_lidar = mount
+                .parent_from_camera
+                .compose(&e.result.camera_from_lidar.transform());
+            let comment = format!(
+                "# xrcal job {}: the lidar's corrected mount, parent_from_lidar = parent_from_camera · camera_from_lidar,\n\
+                 # the camera's place in {} kept as the scan's TF tree had it; publish it instead of the old {} → {} edge\n# {}\n",
+                comment_text(e.job_id),
+                comment_text(&mount.parent_frame),
+                comment_text(&mount.parent_frame),
+                comment_text(e.lidar_frame),
+                e.provenance()
+            );
+            out = transform_stamped_yaml(
+                &comment,
+                &mount.parent_frame,
+                e.lidar_frame,
+                &parent_from_lidar,
             );
         }
         ExportFormat::Urdf => {
@@ -495,6 +550,7 @@ mod tests {
             camera_frame: "cam2_optical",
             result,
             camera,
+            lidar_mount: None,
         }
     }
 

@@ -17,6 +17,7 @@ use xrcal_server::export::{ExportError, ExportFormat, ExportOptions, Extrinsic, 
 use xrcal_shared::camera::{CameraModel, Distortion};
 use xrcal_shared::pose::RigidTransform;
 use xrcal_shared::protocol::{JobResult, ResultMethod, Uncertainty};
+use xrcal_shared::scan::tf::LidarMount;
 
 fn cameras() -> Vec<(&'static str, CameraModel)> {
     let pinhole = CameraModel::pinhole(1242, 375, 721.5377, 721.5377, 609.5593, 172.854);
@@ -84,6 +85,14 @@ fn every_export_is_read_right_by_its_consumer() {
         submitted_by: Some("alice".into()),
         delivered_at: "2026-12-25T12:00:00Z".into(),
     };
+    // The lidar and the camera hang from a sensor kit's base.
+    let mount = LidarMount {
+        parent_frame: "sensor_kit_base_link".to_owned(),
+        parent_from_camera: RigidTransform::from_rotation_vector(
+            DVec3::new(-1.2, 1.2, -1.2),
+            DVec3::new(0.4, 0.1, -0.2),
+        ),
+    };
     let mut written = 0;
     for (case, camera) in cameras() {
         let case_dir = dir.join(case);
@@ -94,6 +103,7 @@ fn every_export_is_read_right_by_its_consumer() {
             camera_frame: "cam2_optical",
             result: &result,
             camera: &camera,
+            lidar_mount: Some(&mount),
         };
         // Points spread over the middle of the image, 4–30 m away, as the lidar sees them.
         let mut points_in_lidar = Vec::new();
@@ -112,6 +122,8 @@ fn every_export_is_read_right_by_its_consumer() {
         }
         let expected = json!({
             "camera_from_lidar": camera_from_lidar.to_row_major(),
+            "lidar_parent_frame": mount.parent_frame,
+            "parent_from_camera": mount.parent_from_camera.to_row_major(),
             "lidar_frame": extrinsic.lidar_frame,
             "camera_frame": extrinsic.camera_frame,
             "distortion_model": camera.distortion.ros_model_name(),

@@ -287,6 +287,14 @@ async fn full_flow(db: &TestDb) -> anyhow::Result<()> {
                     "{path} says how it was made: {text}"
                 );
             }
+            if format == ExportFormat::TfStaticMount {
+                // The synthetic scan's lidar and camera hang from base_link.
+                assert!(
+                    text.contains("frame_id: \"base_link\"")
+                        && text.contains("child_frame_id: \"lidar\""),
+                    "{text}"
+                );
+            }
             if format == ExportFormat::Json {
                 let json: Value = serde_json::from_str(&text)?;
                 let matrix =

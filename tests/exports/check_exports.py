@@ -93,6 +93,20 @@ def check_tf_static(path, want):
           POSE_TOLERANCE)
 
 
+def check_tf_static_mount(path, want):
+    doc = yaml.safe_load(path.read_text())
+    (transform,) = doc["transforms"]
+    assert transform["header"]["frame_id"] == want["lidar_parent_frame"], transform
+    assert transform["child_frame_id"] == want["lidar_frame"], transform
+    t, q = transform["transform"]["translation"], transform["transform"]["rotation"]
+    parent_from_lidar = homogeneous(quaternion_matrix(q["x"], q["y"], q["z"], q["w"]),
+                                    [t["x"], t["y"], t["z"]])
+    # The camera keeps its place in the parent frame; the lidar moves to the result.
+    close("parent_from_lidar", parent_from_lidar,
+          np.asarray(want["parent_from_camera"]) @ np.asarray(want["camera_from_lidar"]),
+          POSE_TOLERANCE)
+
+
 def check_urdf(path, want):
     robot = URDF.from_xml_string(path.read_bytes())
     links = sorted(link.name for link in robot.links)
@@ -164,6 +178,7 @@ def check_dvlc(path, want):
 CHECKS = {
     "-opencv.yaml": check_opencv,
     "-tf_static.yaml": check_tf_static,
+    "-tf_static_mount.yaml": check_tf_static_mount,
     ".urdf": check_urdf,
     "-calib.txt": check_kitti,
     "-sensor_kit_calibration.yaml": check_autoware,

@@ -1,4 +1,4 @@
-//! `xrcal export JOB_ID --format json|tf-static|urdf|opencv-yaml|kitti|autoware|dvlc-calib` from a server
+//! `xrcal export JOB_ID --format json|tf-static|tf-static-mount|urdf|opencv-yaml|kitti|autoware|dvlc-calib` from a server
 //! (`--server URL`, a token in `--token` or `XRCAL_TOKEN`: `GET /jobs/{id}/export`), or from the
 //! database itself (`--database URL`, the default without `--server`).
 

@@ -16,7 +16,8 @@ use crate::service::{ApiResult, AppError, AppState};
 #[serde(deny_unknown_fields)]
 #[into_params(parameter_in = Query)]
 pub struct ExportQuery {
-    /// `json`, `tf-static`, `urdf`, `opencv-yaml`, `kitti`, `autoware` or `dvlc-calib`.
+    /// `json`, `tf-static`, `tf-static-mount`, `urdf`, `opencv-yaml`, `kitti`, `autoware` or
+    /// `dvlc-calib`.
     #[param(inline)]
     format: ExportFormat,
     /// `kitti` only: write it for a lens with distortion, which it drops.

@@ -6,7 +6,7 @@ use xrcal_shared::protocol::{ErrorCode, JobStatus};
 use super::access::visible_job;
 use super::{ApiResult, AppError, AppState};
 use crate::auth::Principal;
-use crate::export::{ExportFormat, ExportOptions, Extrinsic, render};
+use crate::export::{ExportError, ExportFormat, ExportOptions, Extrinsic, render};
 use crate::storage::JobRecord;
 
 /// An export, ready to send.
@@ -21,7 +21,8 @@ pub struct ExportFile {
 }
 
 /// Renders a delivered job in `format`; `not_delivered` before there is a result,
-/// `lens_not_representable` where the format cannot hold the camera. The frames are the scan's
+/// `lens_not_representable` where the format cannot hold the camera, `no_lidar_mount` for the
+/// mount of a lidar the scan's TF tree does not hang from a frame of its own. The frames are the scan's
 /// own (a scan without frame ids gets `lidar` and the camera's name).
 pub fn export_job(
     job: &JobRecord,
@@ -47,12 +48,20 @@ pub fn export_job(
         camera_frame: &camera_frame,
         result,
         camera: &job.camera_model,
+        lidar_mount: job.frames.lidar_mount.as_ref(),
     };
     Ok(ExportFile {
         format,
         file_name: format.file_name(&job.job_id),
-        text: render(format, &extrinsic, options)
-            .map_err(|e| AppError::new(ErrorCode::LensNotRepresentable, e.to_string()))?,
+        text: render(format, &extrinsic, options).map_err(|e| {
+            let code = match e {
+                ExportError::NoLidarMount { .. } => ErrorCode::NoLidarMount,
+                ExportError::DistortionDropped { .. } | ExportError::ModelUnsupported { .. } => {
+                    ErrorCode::LensNotRepresentable
+                }
+            };
+            AppError::new(code, e.to_string())
+        })?,
     })
 }
 

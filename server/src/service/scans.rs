@@ -7,6 +7,7 @@ use std::sync::Arc;
 
 use xrcal_shared::pose::PoseMatrix;
 use xrcal_shared::protocol::UploadResponse;
+use xrcal_shared::scan::tf::{self, LidarMount};
 use xrcal_shared::scan::{Scan, ScanLimits};
 
 use super::decoding::{BudgetedScan, decode_within_budget};
@@ -69,6 +70,15 @@ fn jobs_for(scan: &Scan) -> Result<Vec<NewJob>, anyhow::Error> {
                     camera_frame: camera.name.clone(),
                     lidar_topic: scan.lidar_topic.clone(),
                     image_topic: camera.image_topic.clone(),
+                    lidar_mount: tf::lidar_mount(
+                        &scan.transforms,
+                        &scan.lidar.frame_id,
+                        &camera.name,
+                    )
+                    .map(|mount| LidarMount {
+                        parent_frame: mount.parent_frame.to_owned(),
+                        parent_from_camera: mount.parent_from_camera,
+                    }),
                 },
             })
         })

@@ -40,6 +40,7 @@ use xrcal_shared::protocol::{
     Anchor, Edit, JobResult, JobStatus, JobView, MeshCounts, Proposal, SessionModel, StatusChange,
     UploadResponse,
 };
+use xrcal_shared::scan::tf::LidarMount;
 
 pub use jobs::{Cursor, MAX_PAGE};
 pub use listen::{JobEvents, Notification};
@@ -364,7 +365,7 @@ pub struct NewJob {
 }
 
 /// Where a job's data came from in its scan: frame names (for exports) and topics.
-#[derive(Debug, Clone, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
 pub struct JobFrames {
     /// The lidar's `frame_id`.
     #[serde(default)]
@@ -378,6 +379,11 @@ pub struct JobFrames {
     /// The image's topic.
     #[serde(default)]
     pub image_topic: String,
+    /// The lidar's parent frame and the camera's pose in it, from the scan's TF tree: what the
+    /// `tf-static-mount` export corrects. None where the tree gives no such edge (and for jobs
+    /// stored before it was kept).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub lidar_mount: Option<LidarMount<String>>,
 }
 
 /// What [`Store::insert_scan`] did.

@@ -92,6 +92,8 @@ pub enum ErrorCode {
     NotDelivered,
     /// The export format cannot hold the job's camera (its distortion or model) (422).
     LensNotRepresentable,
+    /// The scan's TF tree gives the lidar no mount of its own to correct (422).
+    NoLidarMount,
     /// An edit's `seq` skips ahead of the session.
     SeqGap,
     /// An edit's `seq` holds another edit (written by another connection of the claim).
@@ -110,7 +112,7 @@ pub enum ErrorCode {
 
 impl ErrorCode {
     /// Every code the service sends ([`ErrorCode::Other`] is only read).
-    pub const ALL: [ErrorCode; 43] = [
+    pub const ALL: [ErrorCode; 44] = [
         ErrorCode::Unauthorized,
         ErrorCode::Forbidden,
         ErrorCode::NotFound,
@@ -149,6 +151,7 @@ impl ErrorCode {
         ErrorCode::NotHolder,
         ErrorCode::NotDelivered,
         ErrorCode::LensNotRepresentable,
+        ErrorCode::NoLidarMount,
         ErrorCode::SeqGap,
         ErrorCode::SeqConflict,
         ErrorCode::BadEdit,
@@ -197,6 +200,7 @@ impl ErrorCode {
             ErrorCode::NotHolder => "not_holder",
             ErrorCode::NotDelivered => "not_delivered",
             ErrorCode::LensNotRepresentable => "lens_not_representable",
+            ErrorCode::NoLidarMount => "no_lidar_mount",
             ErrorCode::SeqGap => "seq_gap",
             ErrorCode::SeqConflict => "seq_conflict",
             ErrorCode::BadEdit => "bad_edit",
@@ -246,6 +250,7 @@ impl ErrorCode {
             | ErrorCode::NoTransform
             | ErrorCode::ScanInvalid
             | ErrorCode::LensNotRepresentable
+            | ErrorCode::NoLidarMount
             | ErrorCode::RefineFailed => 422,
             ErrorCode::NotReady
             | ErrorCode::NotClaimable

@@ -70,6 +70,42 @@ pub fn lookup(
     })
 }
 
+/// Where a lidar hangs in the TF tree, as seen from one camera: the lidar's parent frame and the
+/// camera's pose in it, so a corrected `camera_from_lidar` gives the corrected mount
+/// `parent_from_lidar = parent_from_camera · camera_from_lidar`, the one edge a vehicle changes.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct LidarMount<F> {
+    /// The lidar's parent frame (`base_link`, a sensor kit's base).
+    pub parent_frame: F,
+    /// Maps points in the camera frame into the parent frame.
+    pub parent_from_camera: RigidTransform,
+}
+
+/// The lidar's mount as seen from `camera` ([`LidarMount`]); `None` when the lidar has no parent
+/// (it is the tree's root) or the camera reaches that parent only through the lidar (it hangs
+/// from the lidar: moving the lidar moves it too, and the pairwise transform is the edge).
+pub fn lidar_mount<'a>(
+    transforms: &'a [FrameTransform],
+    lidar: &str,
+    camera: &str,
+) -> Option<LidarMount<&'a str>> {
+    let parent = transforms
+        .iter()
+        .filter(|t| t.child == lidar && t.parent != lidar)
+        .min_by_key(|t| !t.is_static)
+        .map(|t| t.parent.as_str())?;
+    let without_lidar: Vec<FrameTransform> = transforms
+        .iter()
+        .filter(|t| t.parent != lidar && t.child != lidar)
+        .cloned()
+        .collect();
+    let parent_from_camera = lookup(&without_lidar, parent, camera).ok()?;
+    Some(LidarMount {
+        parent_frame: parent,
+        parent_from_camera,
+    })
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -82,6 +118,47 @@ mod tests {
             parent_from_child: t,
             is_static,
         }
+    }
+
+    #[test]
+    fn the_lidar_mount_is_its_parent_edge_seen_from_the_camera() {
+        let base_from_kit = RigidTransform::from_rotation_vector(
+            DVec3::new(0.0, 0.01, 0.0),
+            DVec3::new(0.9, 0.0, 1.6),
+        );
+        let kit_from_lidar = RigidTransform::from_rotation_vector(
+            DVec3::new(0.0, 0.0, 0.1),
+            DVec3::new(0.1, 0.0, 0.2),
+        );
+        let kit_from_camera = RigidTransform::from_rotation_vector(
+            DVec3::new(-1.5, 0.0, -1.5),
+            DVec3::new(0.3, 0.1, 0.1),
+        );
+        let tree = vec![
+            edge("base_link", "kit", base_from_kit, true),
+            edge("kit", "lidar", kit_from_lidar, true),
+            edge("kit", "cam", kit_from_camera, true),
+        ];
+        let mount = lidar_mount(&tree, "lidar", "cam").unwrap();
+        assert_eq!(mount.parent_frame, "kit");
+        let (angle, distance) = mount.parent_from_camera.distance_to(&kit_from_camera);
+        assert!(angle < 1e-12 && distance < 1e-12);
+        // The mount composed with the guess is the parent's edge itself.
+        let camera_from_lidar = lookup(&tree, "cam", "lidar").unwrap();
+        let (angle, distance) = mount
+            .parent_from_camera
+            .compose(&camera_from_lidar)
+            .distance_to(&kit_from_lidar);
+        assert!(angle < 1e-12 && distance < 1e-12);
+
+        // A camera hanging from the lidar, or a lidar at the root, has no mount of its own.
+        let hanging = vec![
+            edge("base_link", "lidar", kit_from_lidar, true),
+            edge("lidar", "cam", kit_from_camera, true),
+        ];
+        assert_eq!(lidar_mount(&hanging, "lidar", "cam"), None);
+        let rooted = vec![edge("lidar", "cam", kit_from_camera, true)];
+        assert_eq!(lidar_mount(&rooted, "lidar", "cam"), None);
     }
 
     #[test]
