@@ -81,26 +81,26 @@ def check_opencv(path, want):
     close("pixels", pixels, want["pixels"], PIXEL_TOLERANCE)
 
 
-def check_tf_static(path, want):
+def read_transform_stamped(path):
+    """The one transform of a /tf_static YAML: parent, child, parent_from_child."""
     doc = yaml.safe_load(path.read_text())
     (transform,) = doc["transforms"]
-    assert transform["header"]["frame_id"] == want["lidar_frame"], transform
-    assert transform["child_frame_id"] == want["camera_frame"], transform
     t, q = transform["transform"]["translation"], transform["transform"]["rotation"]
-    lidar_from_camera = homogeneous(quaternion_matrix(q["x"], q["y"], q["z"], q["w"]),
+    parent_from_child = homogeneous(quaternion_matrix(q["x"], q["y"], q["z"], q["w"]),
                                     [t["x"], t["y"], t["z"]])
+    return transform["header"]["frame_id"], transform["child_frame_id"], parent_from_child
+
+
+def check_tf_static(path, want):
+    parent, child, lidar_from_camera = read_transform_stamped(path)
+    assert (parent, child) == (want["lidar_frame"], want["camera_frame"]), (parent, child)
     close("lidar_from_camera", lidar_from_camera, np.linalg.inv(want["camera_from_lidar"]),
           POSE_TOLERANCE)
 
 
 def check_tf_static_mount(path, want):
-    doc = yaml.safe_load(path.read_text())
-    (transform,) = doc["transforms"]
-    assert transform["header"]["frame_id"] == want["lidar_parent_frame"], transform
-    assert transform["child_frame_id"] == want["lidar_frame"], transform
-    t, q = transform["transform"]["translation"], transform["transform"]["rotation"]
-    parent_from_lidar = homogeneous(quaternion_matrix(q["x"], q["y"], q["z"], q["w"]),
-                                    [t["x"], t["y"], t["z"]])
+    parent, child, parent_from_lidar = read_transform_stamped(path)
+    assert (parent, child) == (want["lidar_parent_frame"], want["lidar_frame"]), (parent, child)
     # The camera keeps its place in the parent frame; the lidar moves to the result.
     close("parent_from_lidar", parent_from_lidar,
           np.asarray(want["parent_from_camera"]) @ np.asarray(want["camera_from_lidar"]),
