@@ -152,3 +152,27 @@ fn synth_then_inspect_and_mesh_on_the_command_line() {
     let error: Value = serde_json::from_slice(&out.stdout).unwrap();
     assert_eq!(error["error"]["code"], "not_mcap");
 }
+
+/// A server that cannot be reached is exit status 6 (try again later), not a refusal (3).
+#[test]
+fn an_unreachable_server_is_its_own_exit_status() {
+    let (dir, _, _) = synth_and_inspect("unreachable", "5", &[]);
+    // A port nothing listens on: bound, then closed.
+    let port = std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port();
+    let out = Command::new(env!("CARGO_BIN_EXE_xrcal"))
+        .args(["upload", "--server", &format!("http://127.0.0.1:{port}")])
+        .args(["--token", "xrcal_vehicle_x", "--attempts", "1"])
+        .arg(dir.join("scan.mcap"))
+        .output()
+        .unwrap();
+    assert_eq!(
+        out.status.code(),
+        Some(6),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+}

@@ -64,7 +64,7 @@ async fn from_server(args: &ExportArgs, server: &str) -> Result<String, Failure>
         .bearer_auth(token)
         .send()
         .await
-        .map_err(|e| Failure::refused(format!("{url}: {e}")))?;
+        .map_err(|e| Failure::unreachable(format!("{url}: {e}")))?;
     let status = response.status();
     if status.is_success() {
         return response

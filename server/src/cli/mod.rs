@@ -124,6 +124,17 @@ impl Failure {
         }
     }
 
+    /// The server could not be reached, or kept answering with errors worth retrying: try again
+    /// later (unlike a refusal, which will not change).
+    pub(crate) fn unreachable(message: impl Into<String>) -> Self {
+        Self {
+            code: "unreachable",
+            message: message.into(),
+            exit_code: 6,
+            as_json: false,
+        }
+    }
+
     pub(crate) fn timeout(message: impl Into<String>) -> Self {
         Self {
             code: "timeout",

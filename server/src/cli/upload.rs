@@ -142,7 +142,8 @@ async fn post_with_retries(
             delay = (delay * 2).min(Duration::from_secs(60));
         }
     }
-    Err(Failure::refused(format!(
+    // Only unreachable servers and retryable answers get here; a refusal returned above.
+    Err(Failure::unreachable(format!(
         "upload failed after {} attempts: {last_error}",
         args.attempts
     )))
