@@ -374,6 +374,17 @@ async fn full_flow(db: &TestDb) -> anyhow::Result<()> {
     assert!(waits >= scans.len() as u64, "{metrics}");
     let (status, ready) = server.get_json("/readyz", None).await;
     assert_eq!((status, ready["status"].as_str()), (200, Some("ready")));
+    // The image's HEALTHCHECK asks the same.
+    let health = tokio::process::Command::new(env!("CARGO_BIN_EXE_xrcal"))
+        .args(["health", "--ready", "--server"])
+        .arg(&server.base)
+        .output()
+        .await?;
+    assert!(
+        health.status.success(),
+        "{}",
+        String::from_utf8_lossy(&health.stderr)
+    );
     Ok(())
 }
 

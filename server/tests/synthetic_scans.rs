@@ -153,7 +153,8 @@ fn synth_then_inspect_and_mesh_on_the_command_line() {
     assert_eq!(error["error"]["code"], "not_mcap");
 }
 
-/// A server that cannot be reached is exit status 6 (try again later), not a refusal (3).
+/// A server that cannot be reached is exit status 6 (try again later), not a refusal (3), for
+/// `upload` and for `health`.
 #[test]
 fn an_unreachable_server_is_its_own_exit_status() {
     let (dir, _, _) = synth_and_inspect("unreachable", "5", &[]);
@@ -175,4 +176,9 @@ fn an_unreachable_server_is_its_own_exit_status() {
         "{}",
         String::from_utf8_lossy(&out.stderr)
     );
+    let health = Command::new(env!("CARGO_BIN_EXE_xrcal"))
+        .args(["health", "--server", &format!("http://127.0.0.1:{port}")])
+        .output()
+        .unwrap();
+    assert_eq!(health.status.code(), Some(6));
 }

@@ -12,6 +12,7 @@ use xrcal_shared::scan::{Scan, ScanLimits};
 mod admin;
 pub mod eval;
 mod export;
+mod health;
 mod inspect;
 mod mesh;
 mod refine;
@@ -47,6 +48,8 @@ enum Command {
     Upload(upload::UploadArgs),
     /// Writes a delivered result in a vehicle stack's format.
     Export(export::ExportArgs),
+    /// Asks a running server whether it is alive (or ready): exit status 0 when it is.
+    Health(health::HealthArgs),
 }
 
 /// Runs a parsed command line.
@@ -61,6 +64,7 @@ pub fn run(cli: Cli) -> ExitCode {
         Command::Admin(args) => admin::run(&args),
         Command::Upload(args) => upload::run(&args),
         Command::Export(args) => export::run(&args),
+        Command::Health(args) => health::run(&args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
