@@ -28,7 +28,7 @@ pub struct PointCloud {
     pub frame_id: String,
     /// Point positions in metres, in the lidar frame. Non-finite points are already dropped.
     pub positions_m: Vec<[f32; 3]>,
-    /// Reflectance per point when the cloud has an `intensity` (or `reflectance`) field.
+    /// Reflectance per point when the cloud has an `intensity`, `reflectivity` or `reflectance` field.
     pub intensities: Option<Vec<f32>>,
     /// Laser ring per point when the cloud has a `ring` field.
     pub rings: Option<Vec<u16>>,
